@@ -1,0 +1,167 @@
+"""The interface every Bayesian dynamics model implements, and the prediction type it returns."""
+
+from abc import ABC, abstractmethod
+from typing import NamedTuple
+
+import torch as th
+from gymnasium import spaces
+from torch import nn
+
+from sb3_bae.dynamics.data import ActionEncoder, Normalizer, TransitionDataset, check_finite, check_spaces
+from sb3_bae.exploration.information_gain import gaussian_information_gain
+
+__all__ = ["DynamicsModel", "Prediction"]
+
+
+class Prediction(NamedTuple):
+    """
+    Posterior predictive of the next state, per output dimension, in the environment's units.
+
+    :param mean: predictive mean of ``s'``, ``(batch, obs_dim)``
+    :param epistemic_var: variance of the latent dynamics function (what more data would remove)
+    :param aleatoric_var: observation-noise variance (what no amount of data removes)
+    """
+
+    mean: th.Tensor
+    epistemic_var: th.Tensor
+    aleatoric_var: th.Tensor
+
+
+class DynamicsModel(nn.Module, ABC):
+    """
+    Base class of the dynamics models BAE plans with.
+
+    Subclasses work in normalised space: they implement ``_fit_normalized`` (gradient steps on normalised
+    inputs ``[s, enc(a)]`` and normalised targets ``s' - s``) and ``_predict_normalized``. This class handles
+    encoding, normalisation, un-normalisation, sampling and the information gain. Call
+    ``_build_optimizer()`` at the end of a subclass constructor, once all parameters exist, so the optimiser
+    (an attribute, saved by ``BAEPPO.save``) covers them.
+
+    :param observation_space: flat Box observation space
+    :param action_space: Discrete or Box action space
+    :param learning_rate: Adam learning rate for ``fit``
+    """
+
+    def __init__(self, observation_space: spaces.Space, action_space: spaces.Space, learning_rate: float = 1e-2) -> None:
+        super().__init__()
+        check_spaces(observation_space, action_space)
+        if learning_rate <= 0:
+            raise ValueError(f"learning_rate must be positive, got {learning_rate}")
+        self.observation_space = observation_space
+        self.action_space = action_space
+        self.action_encoder = ActionEncoder(action_space)
+        self.obs_dim = int(observation_space.shape[0])
+        self.input_dim = self.obs_dim + self.action_encoder.dim
+        self.learning_rate = learning_rate
+        self.input_normalizer = Normalizer(self.input_dim)
+        self.target_normalizer = Normalizer(self.obs_dim)
+        self.optimizer: th.optim.Optimizer | None = None
+
+    def _build_optimizer(self) -> None:
+        self.optimizer = th.optim.Adam(self.parameters(), lr=self.learning_rate)
+
+    @property
+    def dtype(self) -> th.dtype:
+        return self.target_normalizer.std.dtype
+
+    @property
+    def device(self) -> th.device:
+        return self.target_normalizer.std.device
+
+    def make_dataset(self, capacity: int = 1024) -> TransitionDataset:
+        """A dataset with this model's spaces."""
+        return TransitionDataset(self.observation_space, self.action_space, capacity=capacity)
+
+    def encode(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """Normalised model inputs ``(batch, input_dim)`` for raw observations and actions."""
+        obs = th.as_tensor(obs, device=self.device).reshape(-1, self.obs_dim).to(self.dtype)
+        actions = th.as_tensor(actions, device=self.device)
+        check_finite("observations", obs)
+        check_finite("actions", actions.to(self.dtype))
+        inputs = th.cat([obs, self.action_encoder(actions, self.dtype)], dim=-1)
+        return self.input_normalizer(inputs)
+
+    def fit(self, dataset: TransitionDataset, n_steps: int) -> float:
+        """
+        Continue training (warm start) on all transitions of ``dataset``.
+
+        :param dataset: the real transitions so far
+        :param n_steps: number of gradient steps
+        :return: the mean training loss over the steps
+        """
+        if len(dataset) == 0:
+            raise ValueError("Cannot fit a dynamics model on an empty dataset.")
+        if n_steps < 0:
+            raise ValueError(f"n_steps must be non-negative, got {n_steps}")
+        self.input_normalizer.update(dataset.input_rms, dataset.normalize_mask)
+        self.target_normalizer.update(dataset.target_rms)
+        inputs = self.input_normalizer(dataset.inputs.to(self.device, self.dtype))
+        targets = self.target_normalizer(dataset.targets.to(self.device, self.dtype))
+        self.train()
+        try:
+            return self._fit_normalized(inputs, targets, n_steps)
+        finally:
+            self.eval()
+
+    @abstractmethod
+    def _fit_normalized(self, inputs: th.Tensor, targets: th.Tensor, n_steps: int) -> float:
+        """Gradient steps on normalised data; returns the mean loss."""
+
+    @abstractmethod
+    def _predict_normalized(self, inputs: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """``(mean, epistemic_var, aleatoric_var)`` of the normalised state difference, each ``(batch, obs_dim)``."""
+
+    def _to_env_units(self, obs: th.Tensor, mean: th.Tensor, epistemic_var: th.Tensor, aleatoric_var: th.Tensor) -> Prediction:
+        scale = self.target_normalizer.std.pow(2)
+        next_mean = obs + self.target_normalizer.inverse(mean)
+        return Prediction(next_mean, epistemic_var * scale, aleatoric_var * scale)
+
+    @th.no_grad()
+    def predict(self, obs: th.Tensor, actions: th.Tensor) -> Prediction:
+        """
+        Posterior predictive of ``s'`` given ``(s, a)``.
+
+        :param obs: ``(batch, obs_dim)``
+        :param actions: ``(batch,)`` / ``(batch, 1)`` for Discrete, ``(batch, act_dim)`` for Box
+        :return: the prediction, each field ``(batch, obs_dim)``
+        """
+        obs = th.as_tensor(obs, device=self.device).reshape(-1, self.obs_dim).to(self.dtype)
+        mean, epistemic_var, aleatoric_var = self._predict_normalized(self.encode(obs, actions))
+        return self._to_env_units(obs, mean, epistemic_var, aleatoric_var)
+
+    @th.no_grad()
+    def sample(self, obs: th.Tensor, actions: th.Tensor, generator: th.Generator | None = None) -> th.Tensor:
+        """
+        A draw of ``s'`` from the posterior predictive ``p(s'|s,a)``, ``(batch, obs_dim)``.
+
+        :param obs: ``(batch, obs_dim)``
+        :param actions: actions as in ``predict``
+        :param generator: torch generator for reproducible draws
+        """
+        return self.step(obs, actions, generator)[0]
+
+    @th.no_grad()
+    def information_gain(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """
+        Expected information gain of each transition, ``(batch,)`` (eq. 3).
+
+        :param obs: ``(batch, obs_dim)``
+        :param actions: actions as in ``predict``
+        """
+        prediction = self.predict(obs, actions)
+        return gaussian_information_gain(prediction.epistemic_var, prediction.aleatoric_var)
+
+    @th.no_grad()
+    def step(
+        self, obs: th.Tensor, actions: th.Tensor, generator: th.Generator | None = None
+    ) -> tuple[th.Tensor, th.Tensor]:
+        """
+        One imagined step: a posterior-predictive draw of ``s'`` and the EIG of ``(s, a)``, from a single
+        prediction (the planning loop's hot path).
+
+        :return: ``(next_obs (batch, obs_dim), information_gain (batch,))``
+        """
+        prediction = self.predict(obs, actions)
+        noise = th.randn(prediction.mean.shape, generator=generator, dtype=self.dtype, device=self.device)
+        next_obs = prediction.mean + (prediction.epistemic_var + prediction.aleatoric_var).sqrt() * noise
+        return next_obs, gaussian_information_gain(prediction.epistemic_var, prediction.aleatoric_var)
