@@ -137,6 +137,7 @@ class TransitionDataset:
         self.dtype = dtype
         self._inputs = th.zeros((max(1, capacity), self.input_dim), dtype=dtype)
         self._targets = th.zeros((max(1, capacity), self.obs_dim), dtype=dtype)
+        self._rewards = th.zeros(max(1, capacity), dtype=dtype)
         self._size = 0
         self.input_rms = RunningMeanStd(shape=(self.input_dim,))
         self.target_rms = RunningMeanStd(shape=(self.obs_dim,))
@@ -158,6 +159,11 @@ class TransitionDataset:
         """Raw state differences ``s' - s``, ``(n, obs_dim)``; a view, not a copy."""
         return self._targets[: self._size]
 
+    @property
+    def rewards(self) -> th.Tensor:
+        """Real extrinsic rewards ``(n,)`` (zeros where none were given); a view, not a copy."""
+        return self._rewards[: self._size]
+
     def encode(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
         """
         :param obs: ``(batch, obs_dim)``
@@ -168,13 +174,20 @@ class TransitionDataset:
         actions = th.as_tensor(actions)
         return th.cat([obs.to(self.dtype), self.action_encoder(actions, self.dtype)], dim=-1)
 
-    def add(self, obs: np.ndarray | th.Tensor, actions: np.ndarray | th.Tensor, next_obs: np.ndarray | th.Tensor) -> None:
+    def add(
+        self,
+        obs: np.ndarray | th.Tensor,
+        actions: np.ndarray | th.Tensor,
+        next_obs: np.ndarray | th.Tensor,
+        rewards: np.ndarray | th.Tensor | None = None,
+    ) -> None:
         """
         Append a batch of transitions.
 
         :param obs: ``(batch, obs_dim)``
         :param actions: ``(batch,)`` or ``(batch, act_dim)``
         :param next_obs: ``(batch, obs_dim)``
+        :param rewards: extrinsic rewards ``(batch,)``, for a learned reward model; zeros if None
         """
         obs_t = th.as_tensor(np.asarray(obs) if not isinstance(obs, th.Tensor) else obs).reshape(-1, self.obs_dim)
         next_t = th.as_tensor(np.asarray(next_obs) if not isinstance(next_obs, th.Tensor) else next_obs).reshape(
@@ -189,6 +202,8 @@ class TransitionDataset:
         self._reserve(self._size + n)
         self._inputs[self._size : self._size + n] = inputs
         self._targets[self._size : self._size + n] = targets
+        if rewards is not None:
+            self._rewards[self._size : self._size + n] = th.as_tensor(np.asarray(rewards, dtype=np.float64)).reshape(n)
         self._size += n
         self.input_rms.update(inputs.double().numpy())
         self.target_rms.update(targets.double().numpy())
@@ -201,12 +216,14 @@ class TransitionDataset:
             capacity *= 2
         self._inputs = th.cat([self._inputs, self._inputs.new_zeros((capacity - self._inputs.shape[0], self.input_dim))])
         self._targets = th.cat([self._targets, self._targets.new_zeros((capacity - self._targets.shape[0], self.obs_dim))])
+        self._rewards = th.cat([self._rewards, self._rewards.new_zeros(capacity - self._rewards.shape[0])])
 
     def state_dict(self) -> dict:
         """Everything needed to rebuild the dataset (used by ``BAEPPO.save``)."""
         return {
             "inputs": self.inputs.clone(),
             "targets": self.targets.clone(),
+            "rewards": self.rewards.clone(),
             "input_rms": (self.input_rms.mean.copy(), self.input_rms.var.copy(), self.input_rms.count),
             "target_rms": (self.target_rms.mean.copy(), self.target_rms.var.copy(), self.target_rms.count),
         }
@@ -215,8 +232,10 @@ class TransitionDataset:
         n = state["inputs"].shape[0]
         self._inputs = th.zeros((max(1, self._inputs.shape[0], n), self.input_dim), dtype=self.dtype)
         self._targets = th.zeros((self._inputs.shape[0], self.obs_dim), dtype=self.dtype)
+        self._rewards = th.zeros(self._inputs.shape[0], dtype=self.dtype)
         self._inputs[:n] = state["inputs"]
         self._targets[:n] = state["targets"]
+        self._rewards[:n] = state["rewards"]
         self._size = n
         for rms, (mean, var, count) in ((self.input_rms, state["input_rms"]), (self.target_rms, state["target_rms"])):
             rms.mean, rms.var, rms.count = mean.copy(), var.copy(), count
