@@ -21,6 +21,7 @@ from sb3_bae.bae.imagination import ImaginedRewardFn, TerminationFn, imagine
 from sb3_bae.bae.policies import MlpPolicy
 from sb3_bae.bae.reward_model import RewardModel
 from sb3_bae.dynamics import DynamicsModel, TransitionDataset, make_dynamics
+from sb3_bae.dynamics.data import check_spaces
 
 __all__ = ["BAEPPO"]
 
@@ -140,6 +141,9 @@ class BAEPPO(PPO):
         imagined_reward_bound: float = 1e3,
         _init_setup_model: bool = True,
     ) -> None:
+        if env is not None and not isinstance(env, str):
+            # Before SB3's own check, whose advice (MultiInputPolicy) does not apply to BAEPPO.
+            check_spaces(env.observation_space, env.action_space)
         super().__init__(
             policy,
             env,
@@ -316,7 +320,9 @@ class BAEPPO(PPO):
             super().train()
         self.timings["update"] += time.perf_counter() - start
         if not all(bool(th.isfinite(p).all()) for p in self.policy.parameters()):
-            raise RuntimeError(f"The policy has non-finite parameters after the planning update at real step {self.num_timesteps}.")
+            raise RuntimeError(
+                f"The policy has non-finite parameters after the planning update at real step {self.num_timesteps}."
+            )
 
         self.logger.record_mean("bae/eig_mean", stats.eig_mean)
         self.logger.record("bae/eig_max", stats.eig_max)
@@ -390,7 +396,11 @@ class BAEPPO(PPO):
             if isinstance(self.action_space, spaces.Discrete):
                 actions = actions.reshape(-1, 1)
             for idx, done in enumerate(dones):
-                if done and infos[idx].get("terminal_observation") is not None and infos[idx].get("TimeLimit.truncated", False):
+                if (
+                    done
+                    and infos[idx].get("terminal_observation") is not None
+                    and infos[idx].get("TimeLimit.truncated", False)
+                ):
                     terminal_obs = self.policy.obs_to_tensor(infos[idx]["terminal_observation"])[0]
                     with th.no_grad():
                         terminal_value = self.policy.predict_values(terminal_obs)[0]  # type: ignore[arg-type]
@@ -408,7 +418,9 @@ class BAEPPO(PPO):
         callback.on_rollout_end()
         return True
 
-    def _store_transitions(self, actions: np.ndarray, new_obs: np.ndarray, rewards: np.ndarray, dones: np.ndarray, infos: list[dict]) -> None:
+    def _store_transitions(
+        self, actions: np.ndarray, new_obs: np.ndarray, rewards: np.ndarray, dones: np.ndarray, infos: list[dict]
+    ) -> None:
         """Add the real transitions to the dynamics dataset (the true next state, also at episode ends)."""
         assert self.transition_dataset is not None
         next_obs = np.array(new_obs, copy=True)

@@ -112,7 +112,9 @@ def imagine(
             if reward_fn is not None:
                 rewards = rewards + reward_fn(obs, model_actions, next_obs).to(device, th.float32).reshape(-1)
             if not bool(th.isfinite(rewards).all()):
-                raise NonFiniteImaginationError(f"Non-finite imagined reward at imagined step {step} of real step {real_step}.")
+                raise NonFiniteImaginationError(
+                    f"Non-finite imagined reward at imagined step {step} of real step {real_step}."
+                )
             rewards = rewards.clamp(-reward_bound, reward_bound)
             terminated = (
                 termination_fn(obs, model_actions, next_obs).to(device).reshape(-1).bool()

@@ -60,9 +60,9 @@ class ActionEncoder:
         :return: ``(batch, self.dim)``
         """
         if self.discrete:
-            index = actions.reshape(-1).long()
+            index = actions.reshape(-1).long() - int(self.action_space.start)
             return nn.functional.one_hot(index, self.dim).to(dtype)
-        actions = actions.reshape(actions.shape[0], self.dim).to(dtype)
+        actions = actions.reshape(-1, self.dim).to(dtype)
         low, high = self._low.to(actions), self._high.to(actions)
         return th.maximum(th.minimum(actions, high), low)
 

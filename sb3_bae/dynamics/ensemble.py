@@ -1,0 +1,189 @@
+"""Deep ensemble of probabilistic MLPs (Lakshminarayanan et al., 2017), as used by MAX and BAE DeepEns."""
+
+import itertools
+import math
+
+import torch as th
+from gymnasium import spaces
+from torch import nn
+
+from sb3_bae.dynamics.base import DynamicsModel
+from sb3_bae.exploration.information_gain import jensen_renyi_divergence
+
+__all__ = ["EnsembleDynamics"]
+
+
+class EnsembleDynamics(DynamicsModel):
+    """
+    An ensemble of ``n_members`` probabilistic MLPs, each predicting a Gaussian over the normalised state
+    difference, evaluated as one batched computation (weights stacked as ``(n_members, in, out)``).
+
+    Each member is trained on the Gaussian negative log-likelihood with its own shuffled (optionally
+    bootstrapped) minibatches. The log-variance is squashed between a learned soft minimum and maximum, as in
+    PETS (Chua et al., 2018) and MAX (Shyam et al., 2019), so that it can neither collapse on the data nor
+    explode off it. The posterior predictive is the uniform mixture of the members; its information gain is
+    the order-2 Jensen-Renyi divergence between them (paper section 5, BAE DeepEns).
+
+    :param observation_space: flat Box observation space
+    :param action_space: Discrete or Box action space
+    :param learning_rate: Adam learning rate for ``fit``
+    :param n_members: number of ensemble members M (paper: 10)
+    :param hidden_sizes: hidden units of each member (paper: ``(32, 32)``)
+    :param batch_size: minibatch size per member and gradient step
+    :param weight_decay: coefficient of the L2 penalty on the weights (not the biases)
+    :param bootstrap: if True, each member trains on its own bootstrap resample of the data (redrawn at every
+        ``fit``); otherwise every member sees all the data in its own shuffled order
+    :param min_log_var: initial soft lower bound on the log-variance (normalised units)
+    :param max_log_var: initial soft upper bound on the log-variance (normalised units)
+    :param log_var_bound_coef: weight of the penalty that keeps the learned bounds tight
+    :param activation: hidden activation (module class); SiLU (swish) as in PETS and MAX
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        *,
+        learning_rate: float = 1e-3,
+        n_members: int = 10,
+        hidden_sizes: tuple[int, ...] = (32, 32),
+        batch_size: int = 64,
+        weight_decay: float = 0.0,
+        bootstrap: bool = False,
+        min_log_var: float = -10.0,
+        max_log_var: float = 0.5,
+        log_var_bound_coef: float = 0.01,
+        activation: type[nn.Module] = nn.SiLU,
+    ) -> None:
+        super().__init__(observation_space, action_space, learning_rate=learning_rate)
+        if n_members < 1:
+            raise ValueError(f"n_members must be at least 1, got {n_members}")
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be positive, got {batch_size}")
+        if weight_decay < 0:
+            raise ValueError(f"weight_decay must be non-negative, got {weight_decay}")
+        if not min_log_var < max_log_var:
+            raise ValueError(f"min_log_var ({min_log_var}) must be below max_log_var ({max_log_var})")
+        self.n_members = n_members
+        self.hidden_sizes = tuple(hidden_sizes)
+        self.batch_size = batch_size
+        self.weight_decay = weight_decay
+        self.bootstrap = bootstrap
+        self.log_var_bound_coef = log_var_bound_coef
+        self.activation = activation()
+
+        sizes = [self.input_dim, *self.hidden_sizes, 2 * self.obs_dim]
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for fan_in, fan_out in itertools.pairwise(sizes):
+            # nn.Linear's default initialisation, drawn independently per member: the diversity between members
+            # at initialisation is what makes them disagree away from the data.
+            bound = 1.0 / math.sqrt(fan_in)
+            self.weights.append(nn.Parameter(th.empty(n_members, fan_in, fan_out).uniform_(-bound, bound)))
+            self.biases.append(nn.Parameter(th.empty(n_members, 1, fan_out).uniform_(-bound, bound)))
+        self.max_log_var = nn.Parameter(th.full((self.obs_dim,), float(max_log_var)))
+        self.min_log_var = nn.Parameter(th.full((self.obs_dim,), float(min_log_var)))
+        self._build_optimizer()
+
+    def forward(self, inputs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """
+        Every member's Gaussian over the normalised state difference, in one batched pass.
+
+        :param inputs: normalised inputs, ``(batch, input_dim)`` (shared by all members) or
+            ``(n_members, batch, input_dim)`` (one minibatch per member)
+        :return: ``(means, log_variances)``, each ``(n_members, batch, obs_dim)``
+        """
+        x = inputs.expand(self.n_members, *inputs.shape) if inputs.dim() == 2 else inputs
+        n_layers = len(self.weights)
+        for i, (weight, bias) in enumerate(zip(self.weights, self.biases)):
+            x = th.baddbmm(bias, x, weight)
+            if i < n_layers - 1:
+                x = self.activation(x)
+        mean, raw_log_var = x.split(self.obs_dim, dim=-1)
+        # Soft clamp between the learned bounds (PETS, appendix A.1): smooth, so gradients never vanish. The result
+        # lies in [min, max + softplus(min - max)], the excess (e^-(max - min)) being negligible.
+        log_var = self.max_log_var - nn.functional.softplus(self.max_log_var - raw_log_var)
+        log_var = self.min_log_var + nn.functional.softplus(log_var - self.min_log_var)
+        return mean, log_var
+
+    def _member_indices(self, n: int) -> th.Tensor:
+        """One ordering of the data per member, ``(n_members, n)``: a bootstrap resample or a permutation."""
+        if self.bootstrap:
+            return th.randint(n, (self.n_members, n), device=self.device)
+        return th.argsort(th.rand(self.n_members, n, device=self.device), dim=1)
+
+    def _fit_normalized(self, inputs: th.Tensor, targets: th.Tensor, n_steps: int) -> float:
+        assert self.optimizer is not None
+        n = inputs.shape[0]
+        batch_size = min(self.batch_size, n)
+        order = self._member_indices(n)
+        position = 0
+        total = 0.0
+        for _ in range(n_steps):
+            if position + batch_size > n:
+                order, position = self._member_indices(n), 0
+            index = order[:, position : position + batch_size]
+            position += batch_size
+            mean, log_var = self(inputs[index])
+            target = targets[index]
+            # Gaussian NLL (constant dropped), averaged over rows and outputs, summed over members so that each
+            # member's gradient does not depend on the ensemble size.
+            nll = 0.5 * ((target - mean).pow(2) * th.exp(-log_var) + log_var).mean(dim=(1, 2)).sum()
+            loss = nll + self.log_var_bound_coef * (self.max_log_var.sum() - self.min_log_var.sum())
+            if self.weight_decay > 0:
+                loss = loss + 0.5 * self.weight_decay * sum(weight.pow(2).sum() for weight in self.weights)
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            self.optimizer.step()
+            total += float(nll.detach()) / self.n_members
+        return total / max(n_steps, 1)
+
+    def _predict_normalized(self, inputs: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        means, log_var = self(inputs)
+        # Moments of the uniform mixture: law of total variance over the member index.
+        return means.mean(dim=0), means.var(dim=0, unbiased=False), log_var.exp().mean(dim=0)
+
+    @th.no_grad()
+    def predict_members(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """
+        Every member's Gaussian over ``s'``, in the environment's units.
+
+        :param obs: ``(batch, obs_dim)``
+        :param actions: ``(batch,)`` / ``(batch, 1)`` for Discrete, ``(batch, act_dim)`` for Box
+        :return: ``(means, variances)``, each ``(n_members, batch, obs_dim)``
+        """
+        obs = th.as_tensor(obs, device=self.device).reshape(-1, self.obs_dim).to(self.dtype)
+        means, log_var = self(self.encode(obs, actions))
+        return obs + self.target_normalizer.inverse(means), log_var.exp() * self.target_normalizer.std.pow(2)
+
+    @th.no_grad()
+    def information_gain(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """
+        Order-2 Jensen-Renyi divergence between the members' predictions, ``(batch,)`` (MAX; paper section 5).
+
+        Both the means and the variances are in the environment's units (mixing normalised and unnormalised
+        moments is one of the reference code's defects).
+
+        :param obs: ``(batch, obs_dim)``
+        :param actions: actions as in ``predict``
+        """
+        return jensen_renyi_divergence(*self.predict_members(obs, actions))
+
+    @th.no_grad()
+    def step(self, obs: th.Tensor, actions: th.Tensor, generator: th.Generator | None = None) -> tuple[th.Tensor, th.Tensor]:
+        """
+        One imagined step from a single forward pass: a draw from the mixture (a uniformly chosen member per
+        row, then its Gaussian) and the Jensen-Renyi divergence of ``(s, a)``.
+
+        :param obs: ``(batch, obs_dim)``
+        :param actions: actions as in ``predict``
+        :param generator: torch generator for reproducible draws
+        :return: ``(next_obs (batch, obs_dim), information_gain (batch,))``
+        """
+        means, variances = self.predict_members(obs, actions)
+        batch = means.shape[1]
+        member = th.randint(self.n_members, (batch,), generator=generator, device=self.device)
+        rows = th.arange(batch, device=self.device)
+        noise = th.randn(means.shape[1:], generator=generator, dtype=self.dtype, device=self.device)
+        next_obs = means[member, rows] + variances[member, rows].sqrt() * noise
+        return next_obs, jensen_renyi_divergence(means, variances)

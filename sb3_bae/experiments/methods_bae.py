@@ -1,0 +1,80 @@
+"""Experiment runners for the BAE methods (BAE GP, BAE DK, BAE DeepEns, and the exact-GP variant).
+
+Each follows the runner protocol of ``sb3_bae.experiments.exploration``: build the env and a seeded
+``BAEPPO``, learn for ``total_timesteps`` real steps with the coverage callback, return the timing split.
+"""
+
+from functools import partial
+from typing import Any
+
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+
+import sb3_bae  # noqa: F401  (registers the environments)
+from sb3_bae.bae import BAEPPO
+
+__all__ = [
+    "PAPER_SETTINGS",
+    "bae_settings",
+    "train_bae",
+    "train_bae_deep_kernel",
+    "train_bae_ensemble",
+    "train_bae_exact_gp",
+    "train_bae_svgp",
+]
+
+# The paper's planning settings per environment (section 5, appendix D): warm-up T_warm, K, J.
+PAPER_SETTINGS: dict[str, dict[str, Any]] = {
+    "sb3_bae/Unichain-v0": {"learning_starts": 10, "n_imagined": 10, "horizon": 200},
+    "sb3_bae/Unichain100-v0": {"learning_starts": 10, "n_imagined": 10, "horizon": 200},
+    "sb3_bae/MountainCarSparse-v0": {"learning_starts": 50, "n_imagined": 10, "horizon": 100},
+    "sb3_bae/PointUMaze-v0": {"learning_starts": 500, "n_imagined": 10, "horizon": 20},
+    "sb3_bae/PointMediumMaze-v0": {"learning_starts": 500, "n_imagined": 10, "horizon": 20},
+}
+
+# Settings of ours where the paper gives none, shared by every BAE variant.
+DEFAULT_SETTINGS: dict[str, Any] = {
+    "learning_rate": 1e-3,
+    "planning_epochs": 5,
+    "model_train_steps": 50,
+    "gamma": 0.99,
+}
+
+
+def bae_settings(env_id: str, **overrides: Any) -> dict[str, Any]:
+    """BAEPPO keyword arguments for ``env_id``: our defaults, the paper's K / J / warm-up, then ``overrides``."""
+    return {**DEFAULT_SETTINGS, **PAPER_SETTINGS.get(env_id, {}), **overrides}
+
+
+def train_bae(
+    dynamics: str,
+    env_id: str,
+    seed: int,
+    total_timesteps: int,
+    callback: BaseCallback,
+    env_kwargs: dict | None = None,
+    **method_kwargs: Any,
+) -> dict[str, Any]:
+    """
+    Train ``BAEPPO`` with the given dynamics model and report the seconds spent per planning phase.
+
+    :param dynamics: dynamics model name (``svgp``, ``deep_kernel``, ``ensemble``, ``exact_gp``)
+    :param env_id: a registered environment id
+    :param seed: seed of the env and the agent
+    :param total_timesteps: real steps
+    :param callback: the experiment's coverage callback
+    :param env_kwargs: keyword arguments for ``gym.make``
+    :param method_kwargs: BAEPPO keyword arguments overriding ``bae_settings``
+    :return: ``{"time_fit": ..., "time_imagine": ..., "time_update": ...}`` in seconds
+    """
+    env = make_vec_env(env_id, n_envs=1, seed=seed, env_kwargs=env_kwargs or {})
+    model = BAEPPO("MlpPolicy", env, dynamics=dynamics, seed=seed, device="cpu", **bae_settings(env_id, **method_kwargs))
+    model.learn(total_timesteps, callback=callback)
+    return {f"time_{phase}": seconds for phase, seconds in model.timings.items()}
+
+
+# BAE GP, BAE DK, BAE DeepEns (JRD information gain, as in MAX), and the exact-GP variant.
+train_bae_svgp = partial(train_bae, "svgp")
+train_bae_deep_kernel = partial(train_bae, "deep_kernel")
+train_bae_ensemble = partial(train_bae, "ensemble")
+train_bae_exact_gp = partial(train_bae, "exact_gp")

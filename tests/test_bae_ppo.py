@@ -1,0 +1,300 @@
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import RolloutBuffer
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+
+import sb3_bae  # noqa: F401  (registers the environments)
+from sb3_bae import BAEPPO
+from sb3_bae.bae import NonFiniteImaginationError, imagine
+from sb3_bae.dynamics import DYNAMICS_MODELS, DynamicsModel
+
+# Tiny settings so every dynamics model runs in a few seconds.
+TINY = dict(learning_starts=4, horizon=4, n_imagined=2, model_train_steps=3, planning_epochs=1, n_steps=8, batch_size=8)
+TINY_DYNAMICS = {
+    "exact_gp": {},
+    "svgp": {"n_inducing": 8},
+    "deep_kernel": {"n_inducing": 8},
+    "ensemble": {"n_members": 3},
+    "bnn": {},
+}
+
+
+class ScriptedDynamics(DynamicsModel):
+    """Next state = state + ``shift``; constant epistemic/aleatoric variance; ``value`` overrides the mean."""
+
+    def __init__(self, observation_space, action_space, value: float | None = None, epistemic: float = 1.0) -> None:
+        super().__init__(observation_space, action_space)
+        self.value = value
+        self.epistemic = epistemic
+        self.dummy = th.nn.Parameter(th.zeros(1))
+        self._build_optimizer()
+
+    def _fit_normalized(self, inputs, targets, n_steps):
+        return 0.0
+
+    def _predict_normalized(self, inputs):
+        mean = th.zeros(inputs.shape[0], self.obs_dim, dtype=inputs.dtype)
+        if self.value is not None:
+            mean = th.full_like(mean, self.value)
+        return mean, th.full_like(mean, self.epistemic), th.full_like(mean, 1e-6)
+
+
+class StepCounter(BaseCallback):
+    def __init__(self) -> None:
+        super().__init__()
+        self.calls = 0
+        self.seen_timesteps: list[int] = []
+
+    def _on_step(self) -> bool:
+        self.calls += 1
+        self.seen_timesteps.append(self.num_timesteps)
+        return True
+
+
+def test_scripted_dynamics_interface_is_complete():
+    # the scripted model must be a valid DynamicsModel, or the tests below would test nothing
+    env = gym.make("sb3_bae/Unichain-v0")
+    model = ScriptedDynamics(env.observation_space, env.action_space)
+    prediction = model.predict(th.zeros(3, 2), th.tensor([0, 1, 2]))
+    assert prediction.mean.shape == (3, 2)
+
+
+@pytest.mark.parametrize("name", sorted(DYNAMICS_MODELS))
+def test_every_dynamics_model_on_unichain(name):
+    model = BAEPPO("MlpPolicy", "sb3_bae/Unichain-v0", dynamics=name, dynamics_kwargs=TINY_DYNAMICS[name], seed=0, **TINY)
+    counter = StepCounter()
+    model.learn(13, callback=counter)
+    assert model.num_timesteps == 13  # exactly, although n_steps=8 would round up to 16 in PPO
+    assert counter.calls == 13
+    assert len(model.transition_dataset) == 13
+    assert all(th.isfinite(p).all() for p in model.policy.parameters())
+
+
+@pytest.mark.parametrize("name", sorted(DYNAMICS_MODELS))
+def test_every_dynamics_model_with_box_actions(name):
+    model = BAEPPO("MlpPolicy", "Pendulum-v1", dynamics=name, dynamics_kwargs=TINY_DYNAMICS[name], seed=0, **TINY)
+    model.learn(7)
+    assert model.num_timesteps == 7
+    buffer = model._imagined_buffers[4]
+    assert (buffer.buffer_size, buffer.n_envs) == (4, 2)
+    assert buffer.actions.shape == (4 * 2, 1)  # flattened by the PPO update that consumed it
+    assert np.isfinite(buffer.returns).all()
+
+
+def test_callbacks_and_episode_stats_see_only_real_steps():
+    model = BAEPPO("MlpPolicy", "sb3_bae/Unichain-v0", dynamics="ensemble", dynamics_kwargs={"n_members": 2}, seed=1, **TINY)
+    counter = StepCounter()
+    model.learn(20, callback=counter)
+    assert counter.calls == 20
+    assert counter.seen_timesteps == list(range(1, 21))
+    # 16 imagined planning phases ran, each with 8 imagined transitions: none of them counted
+    assert model._n_updates == 16 * TINY["planning_epochs"]
+    assert len(model.ep_info_buffer) == 0  # the real episode (T=200) has not ended
+
+
+def test_imagined_buffer_shapes_with_several_envs():
+    env = make_vec_env("sb3_bae/Unichain-v0", n_envs=2, seed=0)
+    model = BAEPPO("MlpPolicy", env, dynamics="svgp", dynamics_kwargs={"n_inducing": 8}, seed=0, **{**TINY, "horizon": 5})
+    model.learn(12)
+    assert model.num_timesteps == 12
+    buffer = model._imagined_buffers[5]
+    assert (buffer.buffer_size, buffer.n_envs) == (5, 2 * 2)  # J rows, K x n_envs trajectory columns
+    assert buffer.observations.shape == (5 * 4, 2)
+    assert buffer.actions.shape == (5 * 4, 1)
+    assert buffer.full
+
+
+def test_horizon_schedule():
+    model = BAEPPO(
+        "MlpPolicy",
+        "sb3_bae/Unichain-v0",
+        dynamics="ensemble",
+        dynamics_kwargs={"n_members": 2},
+        seed=0,
+        **{**TINY, "horizon": lambda progress: 2 + int(4 * progress)},
+    )
+    model.learn(12)
+    assert set(model._imagined_buffers) <= set(range(2, 7))
+    assert len(model._imagined_buffers) >= 2  # the schedule shortened J as training progressed
+
+
+def _scripted_buffer(n_columns: int, horizon: int, gamma: float = 0.9) -> tuple[RolloutBuffer, gym.Env]:
+    env = gym.make("sb3_bae/Unichain-v0")
+    buffer = RolloutBuffer(horizon, env.observation_space, env.action_space, gamma=gamma, gae_lambda=1.0, n_envs=n_columns)
+    return buffer, env
+
+
+def test_gae_does_not_cross_imagined_trajectories():
+    horizon = 6
+    buffer, env = _scripted_buffer(2, horizon)
+    model = BAEPPO("MlpPolicy", env, dynamics=ScriptedDynamics(env.observation_space, env.action_space), seed=0)
+    start = th.tensor([[1.0, 0.5], [-1.0, -0.5]])
+    bounds = (th.full((2,), -10.0), th.full((2,), 10.0))
+
+    def returns_with(scale: float) -> np.ndarray:
+        th.manual_seed(0)
+        reward_fn = lambda obs, act, nxt: scale * (obs[:, 0] > 0).float()
+        imagine(model.policy, model.dynamics, buffer, start, *bounds, eig_coef=0.0, reward_fn=reward_fn)
+        return buffer.returns.copy()
+
+    low, high = returns_with(1.0), returns_with(100.0)
+    np.testing.assert_allclose(low[:, 1], high[:, 1], rtol=1e-6)  # column 1 never sees column 0's rewards
+    assert not np.allclose(low[:, 0], high[:, 0])
+
+
+def test_termination_stops_returns_and_restarts_trajectory():
+    horizon, gamma = 5, 0.9
+    buffer, env = _scripted_buffer(1, horizon, gamma=gamma)
+    model = BAEPPO("MlpPolicy", env, dynamics=ScriptedDynamics(env.observation_space, env.action_space), seed=0)
+    start = th.tensor([[0.0, 0.0]])
+    calls = {"n": 0}
+
+    def terminate_at_step_two(obs, act, nxt):
+        calls["n"] += 1
+        return th.tensor([calls["n"] == 3])
+
+    imagine(
+        model.policy,
+        model.dynamics,
+        buffer,
+        start,
+        th.full((2,), -10.0),
+        th.full((2,), 10.0),
+        eig_coef=0.0,
+        reward_fn=lambda obs, act, nxt: th.ones(1),
+        termination_fn=terminate_at_step_two,
+    )
+    # gae_lambda = 1: the return at step 0 is the discounted sum of the three rewards up to the termination
+    assert buffer.returns[0, 0] == pytest.approx(1 + gamma + gamma**2, rel=1e-5)
+    assert buffer.episode_starts[3, 0] == 1.0
+    np.testing.assert_allclose(buffer.observations[3, 0], [0.0, 0.0])  # restarted from the real start state
+
+
+def test_huge_model_outputs_are_bounded_not_nan():
+    env = gym.make("sb3_bae/Unichain-v0")
+    broken = ScriptedDynamics(env.observation_space, env.action_space, value=1e30, epistemic=1e30)
+    model = BAEPPO("MlpPolicy", env, dynamics=broken, seed=0, **TINY)
+    model.learn(10)
+    assert all(th.isfinite(p).all() for p in model.policy.parameters())
+    buffer = model._imagined_buffers[4]
+    low, high = model._imagined_obs_bounds()
+    assert (buffer.observations <= high.numpy() + 1e-6).all() and (buffer.observations >= low.numpy() - 1e-6).all()
+    assert np.abs(buffer.rewards).max() <= model.imagined_reward_bound
+
+
+def test_nan_model_fails_loudly_naming_the_step():
+    env = gym.make("sb3_bae/Unichain-v0")
+    broken = ScriptedDynamics(env.observation_space, env.action_space, value=float("nan"))
+    model = BAEPPO("MlpPolicy", env, dynamics=broken, seed=0, **TINY)
+    with pytest.raises(NonFiniteImaginationError, match="imagined step 0 of real step 4"):
+        model.learn(10)
+
+
+def _policy_params(model: BAEPPO) -> list[np.ndarray]:
+    return [p.detach().numpy().copy() for p in model.policy.parameters()]
+
+
+def test_same_seed_same_result():
+    runs = []
+    for _ in range(2):
+        model = BAEPPO("MlpPolicy", "sb3_bae/Unichain-v0", dynamics="svgp", dynamics_kwargs={"n_inducing": 8}, seed=3, **TINY)
+        model.learn(12)
+        runs.append((_policy_params(model), model.transition_dataset.inputs.clone()))
+    for a, b in zip(runs[0][0], runs[1][0]):
+        np.testing.assert_array_equal(a, b)
+    th.testing.assert_close(runs[0][1], runs[1][1], rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("name", ["svgp", "ensemble"])
+def test_save_load_round_trip(tmp_path, name):
+    model = BAEPPO("MlpPolicy", "sb3_bae/Unichain-v0", dynamics=name, dynamics_kwargs=TINY_DYNAMICS[name], seed=0, **TINY)
+    model.learn(12)
+    path = tmp_path / "bae.zip"
+    model.save(path)
+    loaded = BAEPPO.load(path)
+
+    obs = th.tensor([[0.3, np.sin(0.3)], [2.0, np.sin(2.0)]], dtype=th.float32)
+    actions = th.tensor([0, 2])
+    original, restored = model.dynamics.predict(obs, actions), loaded.dynamics.predict(obs, actions)
+    for a, b in zip(original, restored):
+        th.testing.assert_close(a, b)
+    np.testing.assert_array_equal(
+        model.predict(obs.numpy(), deterministic=True)[0], loaded.predict(obs.numpy(), deterministic=True)[0]
+    )
+    th.testing.assert_close(loaded.transition_dataset.inputs, model.transition_dataset.inputs)
+    assert loaded.dynamics.optimizer.state_dict()["state"].keys() == model.dynamics.optimizer.state_dict()["state"].keys()
+
+    loaded.set_env(make_vec_env("sb3_bae/Unichain-v0", n_envs=1, seed=1))
+    loaded.learn(5, reset_num_timesteps=False)
+    assert loaded.num_timesteps == 17
+    assert len(loaded.transition_dataset) == 17
+
+
+def test_learned_and_callable_extrinsic_rewards():
+    model = BAEPPO("MlpPolicy", "sb3_bae/Unichain-v0", dynamics="ensemble", dynamics_kwargs={"n_members": 2}, seed=0,
+                   extrinsic_reward="learned", **TINY)  # fmt: skip
+    model.learn(8)
+    assert model.reward_model is not None
+    seen = []
+    model = BAEPPO(
+        "MlpPolicy",
+        "sb3_bae/Unichain-v0",
+        dynamics="ensemble",
+        dynamics_kwargs={"n_members": 2},
+        seed=0,
+        extrinsic_reward=lambda o, a, n: seen.append(o.shape) or th.zeros(o.shape[0]),
+        **TINY,
+    )
+    model.learn(6)
+    assert seen and seen[0] == (2, 2)
+
+
+def test_real_update_runs_ppo_on_real_rollouts():
+    model = BAEPPO("MlpPolicy", "sb3_bae/Unichain-v0", dynamics="ensemble", dynamics_kwargs={"n_members": 2}, seed=0,
+                   real_update=True, **{**TINY, "n_epochs": 2})  # fmt: skip
+    model.learn(16)
+    # 12 planning updates of 1 epoch, plus 2 real rollouts of n_steps=8 with 2 epochs each
+    assert model._n_updates == 12 + 2 * 2
+
+
+def test_progress_bar_and_tensorboard(tmp_path):
+    model = BAEPPO("MlpPolicy", "sb3_bae/Unichain-v0", dynamics="ensemble", dynamics_kwargs={"n_members": 2}, seed=0,
+                   tensorboard_log=str(tmp_path), **TINY)  # fmt: skip
+    model.learn(9, progress_bar=True)
+    event_files = list(tmp_path.rglob("events.out.tfevents.*"))
+    assert event_files
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"horizon": 0}, "horizon"),
+        ({"n_imagined": 0}, "n_imagined"),
+        ({"plan_freq": 0}, "plan_freq"),
+        ({"learning_starts": -1}, "learning_starts"),
+        ({"extrinsic_reward": "oracle"}, "extrinsic_reward"),
+        ({"dynamics": "gpytorch"}, "Unknown dynamics model"),
+    ],
+)
+def test_bad_arguments(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        BAEPPO("MlpPolicy", "sb3_bae/Unichain-v0", **kwargs)
+
+
+def test_unsupported_observation_space():
+    class DictObsEnv(gym.Env):
+        observation_space = spaces.Dict({"x": spaces.Box(-1, 1, (2,))})
+        action_space = spaces.Discrete(2)
+
+    with pytest.raises(ValueError, match="flat Box observation"):
+        BAEPPO("MlpPolicy", DictObsEnv())
+
+
+def test_warns_when_warm_up_covers_the_run():
+    model = BAEPPO("MlpPolicy", "sb3_bae/Unichain-v0", dynamics="ensemble", dynamics_kwargs={"n_members": 2}, **TINY)
+    with pytest.warns(UserWarning, match="learning_starts"):
+        model.learn(3)

@@ -1,0 +1,235 @@
+"""Deep ensemble dynamics: batched forward, training, uncertainty, Jensen-Renyi gain, sampling, save/load."""
+
+import math
+
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from torch import nn
+
+from sb3_bae.dynamics import make_dynamics
+from sb3_bae.dynamics.ensemble import EnsembleDynamics
+from sb3_bae.exploration.information_gain import jensen_renyi_divergence
+
+# A 1-D regression with a gap (paper, Figure 4): the input is the action, the observation is held at zero, so
+# the target s' - s is y.
+OBS_1D = spaces.Box(-10.0, 10.0, (1,))
+ACT_1D = spaces.Box(-5.0, 5.0, (1,))
+OBS_2D = spaces.Box(-5.0, 5.0, (2,))
+
+
+def _gap_data(seed: int = 0, n: int = 100) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    x = np.concatenate([rng.uniform(-3, -1, n // 2), rng.uniform(1, 3, n - n // 2)])
+    return x, np.sin(x) + 0.1 * rng.standard_normal(n)
+
+
+def _fitted_gap_model(seed: int = 0, n_steps: int = 500, **kwargs) -> tuple[EnsembleDynamics, np.ndarray]:
+    th.manual_seed(seed)
+    model = EnsembleDynamics(OBS_1D, ACT_1D, n_members=5, learning_rate=1e-2, **kwargs)
+    x, y = _gap_data(seed)
+    dataset = model.make_dataset()
+    dataset.add(np.zeros((len(x), 1)), x[:, None], y[:, None])
+    model.fit(dataset, n_steps)
+    return model, x
+
+
+def _at(x: np.ndarray | th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    actions = th.as_tensor(x, dtype=th.float32).reshape(-1, 1)
+    return th.zeros(len(actions), 1), actions
+
+
+def _reference_member_forward(model: EnsembleDynamics, member: int, inputs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    """One member as an ordinary MLP, written independently of the batched code."""
+    x = inputs
+    for i in range(len(model.weights)):
+        x = x @ model.weights[i][member] + model.biases[i][member][0]
+        if i < len(model.weights) - 1:
+            x = x * th.sigmoid(x)  # SiLU
+    mean, raw = x[:, : model.obs_dim], x[:, model.obs_dim :]
+    upper = model.max_log_var - th.log1p(th.exp(model.max_log_var - raw))
+    return mean, model.min_log_var + th.log1p(th.exp(upper - model.min_log_var))
+
+
+def test_batched_forward_equals_per_member_loop():
+    th.manual_seed(0)
+    model = EnsembleDynamics(OBS_2D, spaces.Discrete(3), n_members=4, hidden_sizes=(8, 6))
+    assert model.weights[0].shape == (4, 5, 8) and model.weights[-1].shape == (4, 6, 4)
+    inputs = th.randn(7, model.input_dim)
+    means, log_vars = model(inputs)
+    assert means.shape == log_vars.shape == (4, 7, 2)
+    for member in range(4):
+        mean, log_var = _reference_member_forward(model, member, inputs)
+        th.testing.assert_close(means[member], mean)
+        th.testing.assert_close(log_vars[member], log_var)
+    # Members are initialised independently, so they disagree.
+    assert (means[0] - means[1]).abs().max() > 1e-3
+    # Per-member minibatches: member m sees its own rows.
+    per_member = th.randn(4, 3, model.input_dim)
+    batched_means, _ = model(per_member)
+    for member in range(4):
+        th.testing.assert_close(batched_means[member], _reference_member_forward(model, member, per_member[member])[0])
+
+
+def test_nll_decreases_with_training_and_warm_starts():
+    th.manual_seed(0)
+    model = EnsembleDynamics(OBS_1D, ACT_1D, n_members=3, learning_rate=1e-2)
+    x, y = _gap_data()
+    dataset = model.make_dataset()
+    dataset.add(np.zeros((len(x), 1)), x[:, None], y[:, None])
+    model.fit(dataset, 0)  # sets the normalisers only
+
+    def nll() -> float:
+        inputs = model.input_normalizer(dataset.inputs)
+        targets = model.target_normalizer(dataset.targets)
+        with th.no_grad():
+            mean, log_var = model(inputs)
+        return float((0.5 * ((targets - mean).pow(2) * th.exp(-log_var) + log_var + math.log(2 * math.pi))).mean())
+
+    initial = nll()
+    model.fit(dataset, 100)
+    after_first = nll()
+    model.fit(dataset, 200)  # continues from where the first fit stopped
+    after_second = nll()
+    assert after_first < initial - 0.3
+    assert after_second < after_first
+    prediction = model.predict(*_at(x))
+    rmse = (prediction.mean[:, 0] - th.tensor(np.sin(x), dtype=th.float32)).pow(2).mean().sqrt()
+    assert rmse < 0.15
+
+
+def test_epistemic_variance_and_jrd_higher_in_the_gap():
+    model, x = _fitted_gap_model()
+    gap = th.linspace(-0.5, 0.5, 11)
+    on_gap, on_data = model.predict(*_at(gap)), model.predict(*_at(x))
+    assert on_gap.epistemic_var.mean() > 2 * on_data.epistemic_var.mean()
+    assert model.information_gain(*_at(gap)).mean() > 2 * model.information_gain(*_at(x)).mean()
+    # Far outside the data the members disagree even more.
+    far = model.information_gain(*_at(th.tensor([-4.5, 4.5])))
+    assert far.min() > model.information_gain(*_at(x)).max()
+
+
+def test_prediction_is_the_mixture_of_members():
+    model, x = _fitted_gap_model(n_steps=50)
+    obs, actions = _at(x[:20])
+    means, variances = model.predict_members(obs, actions)
+    assert means.shape == variances.shape == (5, 20, 1)
+    prediction = model.predict(obs, actions)
+    th.testing.assert_close(prediction.mean, means.mean(dim=0))
+    # Law of total variance over the member index of a uniform mixture.
+    mixture_second_moment = (variances + means.pow(2)).mean(dim=0)
+    th.testing.assert_close(
+        prediction.epistemic_var + prediction.aleatoric_var,
+        mixture_second_moment - means.mean(dim=0).pow(2),
+        rtol=1e-4,
+        atol=1e-6,
+    )
+    th.testing.assert_close(model.information_gain(obs, actions), jensen_renyi_divergence(means, variances))
+
+
+def test_log_variance_stays_within_learned_bounds():
+    model, _ = _fitted_gap_model(n_steps=100)
+    with th.no_grad():
+        _, log_var = model(th.randn(50, model.input_dim))
+        # Far from the data the raw output is huge and the soft clamp saturates onto the bound (in floating point).
+        _, extreme_log_var = model(1e3 * th.randn(50, model.input_dim))
+    assert bool((log_var > model.min_log_var).all()) and bool((log_var < model.max_log_var).all())
+    # The lower soft clamp, applied second, can lift a value at the upper bound by softplus(min - max) at most.
+    upper = model.max_log_var + nn.functional.softplus(model.min_log_var - model.max_log_var) + 1e-5  # float32 rounding
+    assert bool((extreme_log_var >= model.min_log_var).all()) and bool((extreme_log_var <= upper).all())
+    assert bool(th.isfinite(extreme_log_var).all())
+    # The bounds are learned, and stay ordered.
+    assert not th.equal(model.max_log_var.detach(), th.full((1,), 0.5))
+    assert bool((model.min_log_var < model.max_log_var).all())
+
+
+def test_weight_decay_shrinks_weights():
+    norms = []
+    for weight_decay in (0.0, 0.1):
+        model, _ = _fitted_gap_model(n_steps=200, weight_decay=weight_decay)
+        norms.append(sum(float(w.detach().pow(2).sum()) for w in model.weights))
+    assert norms[1] < 0.8 * norms[0]
+
+
+def test_bootstrap_members_train_on_resampled_data():
+    model, x = _fitted_gap_model(n_steps=200, bootstrap=True)
+    index = model._member_indices(100)
+    assert index.shape == (5, 100)
+    # With replacement: some rows appear twice in some member's resample.
+    assert any(len(set(row.tolist())) < 100 for row in index)
+    assert model.predict(*_at(x)).mean.isfinite().all()
+
+
+def test_step_draws_a_member_per_row_and_returns_its_jrd():
+    model = EnsembleDynamics(OBS_1D, ACT_1D, n_members=3, hidden_sizes=(4,))
+    with th.no_grad():
+        # Member m predicts a state difference of 10 m with (almost) no noise, whatever the input.
+        model.weights[-1].zero_()
+        model.biases[-1][:, 0, 0] = th.tensor([0.0, 10.0, 20.0])
+        model.biases[-1][:, 0, 1] = -50.0
+    obs, actions = th.full((3000, 1), 1.0), th.zeros(3000, 1)
+    next_obs, gain = model.step(obs, actions, th.Generator().manual_seed(0))
+    assert next_obs.shape == (3000, 1) and gain.shape == (3000,)
+    offsets = next_obs[:, 0] - 1.0
+    member = th.round(offsets / 10.0)
+    assert bool(((offsets - 10.0 * member).abs() < 0.1).all())  # each row is one member's Gaussian, not a blend
+    frequencies = th.bincount(member.long(), minlength=3).double() / 3000
+    th.testing.assert_close(frequencies, th.full((3,), 1 / 3, dtype=th.float64), atol=0.04, rtol=0)
+    th.testing.assert_close(gain, model.information_gain(obs, actions))
+    again, _ = model.step(obs, actions, th.Generator().manual_seed(0))
+    th.testing.assert_close(again, next_obs)  # reproducible from the generator
+    th.testing.assert_close(model.sample(obs, actions, th.Generator().manual_seed(0)), next_obs)
+
+
+def test_state_dict_round_trip_gives_identical_predictions():
+    model, x = _fitted_gap_model(n_steps=50)
+    restored = EnsembleDynamics(OBS_1D, ACT_1D, n_members=5, learning_rate=1e-2)
+    restored.load_state_dict(model.state_dict())
+    restored.optimizer.load_state_dict(model.optimizer.state_dict())
+    restored.eval()
+    obs, actions = _at(x)
+    for field, restored_field in zip(model.predict(obs, actions), restored.predict(obs, actions)):
+        assert th.equal(field, restored_field)
+    assert th.equal(model.information_gain(obs, actions), restored.information_gain(obs, actions))
+
+
+def test_nan_inputs_raise():
+    model, _ = _fitted_gap_model(n_steps=1)
+    obs, actions = _at(th.tensor([0.0, 1.0]))
+    bad_obs = obs.clone()
+    bad_obs[0, 0] = float("nan")
+    for method in (model.predict, model.information_gain, model.step, model.predict_members):
+        with pytest.raises(ValueError):
+            method(bad_obs, actions)
+    with pytest.raises(ValueError):
+        model.predict(obs, th.tensor([[float("nan")], [0.0]]))
+
+
+@pytest.mark.parametrize("action_space", [spaces.Discrete(3), spaces.Box(-1.0, 1.0, (2,))])
+def test_make_dynamics_with_discrete_and_box_actions(action_space):
+    th.manual_seed(0)
+    model = make_dynamics("ensemble", OBS_2D, action_space, n_members=4, hidden_sizes=(16, 16), batch_size=16)
+    assert isinstance(model, EnsembleDynamics)
+    action_space.seed(0)
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(40, 2)).astype(np.float32)
+    actions = np.stack([action_space.sample() for _ in range(40)])
+    next_obs = obs + 0.1 * rng.normal(size=(40, 2)).astype(np.float32)
+    dataset = model.make_dataset()
+    dataset.add(obs, actions, next_obs)
+    loss = model.fit(dataset, 20)
+    assert math.isfinite(loss)
+    prediction = model.predict(obs, th.as_tensor(actions))
+    assert prediction.mean.shape == prediction.epistemic_var.shape == prediction.aleatoric_var.shape == (40, 2)
+    sampled, gain = model.step(obs, th.as_tensor(actions), th.Generator().manual_seed(1))
+    assert sampled.shape == (40, 2) and gain.shape == (40,)
+    assert bool(th.isfinite(sampled).all()) and bool(th.isfinite(gain).all())
+
+
+def test_invalid_arguments_raise():
+    with pytest.raises(ValueError):
+        EnsembleDynamics(OBS_1D, ACT_1D, n_members=0)
+    with pytest.raises(ValueError):
+        EnsembleDynamics(OBS_1D, ACT_1D, min_log_var=1.0, max_log_var=0.0)
+    assert isinstance(EnsembleDynamics(OBS_1D, ACT_1D, activation=nn.Tanh).activation, nn.Tanh)
