@@ -59,6 +59,8 @@ class DynamicsModel(nn.Module, ABC):
 
     def _build_optimizer(self) -> None:
         self.optimizer = th.optim.Adam(self.parameters(), lr=self.learning_rate)
+        # A model predicts in eval mode (no dropout) from construction on; ``fit`` switches to train mode.
+        self.eval()
 
     @property
     def dtype(self) -> th.dtype:
@@ -152,9 +154,7 @@ class DynamicsModel(nn.Module, ABC):
         return gaussian_information_gain(prediction.epistemic_var, prediction.aleatoric_var)
 
     @th.no_grad()
-    def step(
-        self, obs: th.Tensor, actions: th.Tensor, generator: th.Generator | None = None
-    ) -> tuple[th.Tensor, th.Tensor]:
+    def step(self, obs: th.Tensor, actions: th.Tensor, generator: th.Generator | None = None) -> tuple[th.Tensor, th.Tensor]:
         """
         One imagined step: a posterior-predictive draw of ``s'`` and the EIG of ``(s, a)``, from a single
         prediction (the planning loop's hot path).

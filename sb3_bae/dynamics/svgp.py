@@ -1,0 +1,343 @@
+"""Stochastic variational GP dynamics (Titsias, 2009; Hensman et al., 2013, 2015; the paper's section 4).
+
+The variational GP with its Gaussian likelihood is a head, ``VariationalGPHead``, that takes any inputs
+(normalised state-action pairs here, learned features in ``deep_kernel.py``).
+"""
+
+import math
+from collections.abc import Callable
+
+import torch as th
+from gymnasium import spaces
+from torch import nn
+from torch.nn import functional as F
+
+from sb3_bae.dynamics.base import DynamicsModel
+from sb3_bae.dynamics.kernels import cholesky_with_jitter, inverse_softplus, make_kernel
+
+__all__ = ["SVGPDynamics", "VariationalGPHead", "fit_variational_head", "kmeans"]
+
+
+def kmeans(points: th.Tensor, k: int, n_iterations: int = 20, generator: th.Generator | None = None) -> th.Tensor:
+    """
+    Lloyd's k-means with k-means++ seeding (Arthur and Vassilvitskii, 2007).
+
+    :param points: ``(n, d)`` with ``n >= k``
+    :param k: number of centres
+    :param n_iterations: Lloyd iterations
+    :param generator: torch generator for the seeding (the global one if None)
+    :return: centres ``(k, d)``; a centre whose cluster empties keeps its previous position
+    """
+    n = points.shape[0]
+    if n < k:
+        raise ValueError(f"k-means needs at least k={k} points, got {n}")
+    first = int(th.randint(n, (1,), generator=generator))
+    centres = [points[first]]
+    sq_dist = (points - points[first]).pow(2).sum(-1)
+    for _ in range(1, k):
+        weights = sq_dist.clamp_min(0.0)
+        # All remaining points coincide with a centre: any choice is as good.
+        weights = weights if float(weights.sum()) > 0 else th.ones_like(weights)
+        index = int(th.multinomial(weights.cpu(), 1, generator=generator))
+        centres.append(points[index])
+        sq_dist = th.minimum(sq_dist, (points - points[index]).pow(2).sum(-1))
+    centres_t = th.stack(centres)
+    for _ in range(n_iterations):
+        assignment = th.cdist(points, centres_t).argmin(dim=1)
+        sums = th.zeros_like(centres_t).index_add_(0, assignment, points)
+        counts = th.bincount(assignment, minlength=k).to(points.dtype)
+        updated = th.where(counts[:, None] > 0, sums / counts.clamp_min(1.0)[:, None], centres_t)
+        if th.equal(updated, centres_t):
+            break
+        centres_t = updated
+    return centres_t
+
+
+class VariationalGPHead(nn.Module):
+    """
+    Whitened sparse variational GP with a Gaussian likelihood, one independent GP per output.
+
+    Each output ``d`` has its own ``n_inducing`` inducing inputs ``Z_d``, kernel hyperparameters and noise
+    variance, all batched. The inducing values are whitened, ``u = L v`` with ``L = chol(K_zz)``, and
+    ``q(v) = N(m, S S^T)`` with ``S`` lower triangular with a positive diagonal; the prior is
+    ``p(v) = N(0, I)``, so at initialisation (``m = 0``, ``S = I``) the head predicts the GP prior. The
+    marginal ``q(f(x)) = N(a^T m, k(x, x) - a^T a + a^T S S^T a)`` with ``a = L^{-1} k(Z, x)``.
+
+    Training maximises the ELBO of eq. (4) (Hensman et al., 2013):
+    ``N / |B| sum_{i in B} E_q[log N(y_i | f_i, sigma^2)] - beta KL(q(v) || p(v))``, where ``N`` is the real
+    number of data points and ``B`` a minibatch, an unbiased estimate of the full-data ELBO.
+
+    :param input_dim: number of input features
+    :param n_outputs: number of independent GPs (output dimensions)
+    :param n_inducing: number of inducing points per output (the paper and its reference code: 20)
+    :param kernel: ``"rbf"`` or ``"matern52"``
+    :param lengthscale: initial lengthscale
+    :param outputscale: initial outputscale
+    :param noise: initial noise variance
+    :param min_noise: floor added to the noise variance
+    :param jitter: constant added to the diagonal of ``K_zz`` (more is added only if a factorisation fails)
+    """
+
+    initialized: th.Tensor
+
+    def __init__(
+        self,
+        input_dim: int,
+        n_outputs: int,
+        n_inducing: int = 20,
+        kernel: str = "rbf",
+        lengthscale: float = 1.0,
+        outputscale: float = 1.0,
+        noise: float = 0.1,
+        min_noise: float = 1e-6,
+        jitter: float = 1e-6,
+    ) -> None:
+        super().__init__()
+        if n_inducing < 1:
+            raise ValueError(f"n_inducing must be positive, got {n_inducing}")
+        if min_noise < 0 or noise <= min_noise:
+            raise ValueError(f"Need 0 <= min_noise < noise, got min_noise={min_noise}, noise={noise}")
+        self.input_dim = input_dim
+        self.n_outputs = n_outputs
+        self.n_inducing = n_inducing
+        self.min_noise = min_noise
+        self.jitter = jitter
+        self.kernel = make_kernel(kernel, input_dim, (n_outputs,), lengthscale=lengthscale, outputscale=outputscale)
+        self.raw_noise = nn.Parameter(inverse_softplus(th.full((n_outputs,), noise - min_noise)))
+        # Placeholder positions until ``initialize_inducing`` sees data; the prior prediction does not depend on them.
+        self.inducing_points = nn.Parameter(th.linspace(-1.0, 1.0, n_inducing)[:, None].repeat(n_outputs, 1, input_dim))
+        self.variational_mean = nn.Parameter(th.zeros(n_outputs, n_inducing))
+        # Strict lower triangle used as is, diagonal through softplus, upper triangle unused.
+        raw_scale = th.zeros(n_outputs, n_inducing, n_inducing)
+        raw_scale.diagonal(dim1=-2, dim2=-1).fill_(float(inverse_softplus(1.0)))
+        self.raw_variational_scale = nn.Parameter(raw_scale)
+        self.register_buffer("initialized", th.tensor(False))
+
+    @property
+    def noise(self) -> th.Tensor:
+        """Observation-noise variance per output, ``(n_outputs,)``."""
+        return F.softplus(self.raw_noise) + self.min_noise
+
+    @property
+    def variational_scale(self) -> th.Tensor:
+        """Lower-triangular ``S`` of ``q(v) = N(m, S S^T)``, ``(n_outputs, n_inducing, n_inducing)``."""
+        raw = self.raw_variational_scale
+        return th.tril(raw, diagonal=-1) + th.diag_embed(F.softplus(raw.diagonal(dim1=-2, dim2=-1)))
+
+    @th.no_grad()
+    def set_variational_distribution(self, mean: th.Tensor, scale_tril: th.Tensor) -> None:
+        """
+        Set ``q(v) = N(mean, scale_tril scale_tril^T)`` in whitened coordinates.
+
+        :param mean: ``(n_outputs, n_inducing)``
+        :param scale_tril: lower triangular with a positive diagonal, ``(n_outputs, n_inducing, n_inducing)``
+        """
+        scale_tril = th.as_tensor(scale_tril).to(self.raw_variational_scale)
+        if bool((scale_tril.diagonal(dim1=-2, dim2=-1) <= 0).any()):
+            raise ValueError("scale_tril needs a positive diagonal")
+        raw = th.tril(scale_tril, diagonal=-1)
+        raw.diagonal(dim1=-2, dim2=-1).copy_(inverse_softplus(scale_tril.diagonal(dim1=-2, dim2=-1)))
+        self.variational_mean.copy_(th.as_tensor(mean).to(self.variational_mean))
+        self.raw_variational_scale.copy_(raw)
+
+    @th.no_grad()
+    def initialize_inducing(self, inputs: th.Tensor, max_points: int = 4096) -> None:
+        """
+        Place the inducing points on the data: k-means centres of ``inputs`` (the same for every output; they
+        are learned separately afterwards). With fewer points than ``n_inducing``, every point is used and the
+        rest are copies of them shifted by a little noise.
+
+        :param inputs: ``(n, input_dim)``
+        :param max_points: k-means runs on a random subset of at most this many points
+        """
+        inputs = inputs.detach().to(self.inducing_points)
+        n = inputs.shape[0]
+        if n == 0:
+            raise ValueError("Cannot initialise inducing points without data.")
+        if n > max_points:
+            inputs = inputs[th.randperm(n, device=inputs.device)[:max_points]]
+            n = max_points
+        if n >= self.n_inducing:
+            centres = kmeans(inputs, self.n_inducing)
+        else:
+            repeats = inputs[th.arange(self.n_inducing, device=inputs.device) % n]
+            spread = inputs.std(dim=0, keepdim=True).nan_to_num(0.0).clamp_min(1e-2)
+            centres = repeats + 0.05 * spread * th.randn_like(repeats)
+            centres[:n] = inputs
+        self.inducing_points.copy_(centres.expand_as(self.inducing_points))
+        self.initialized.fill_(True)
+
+    def _projection(self, inputs: th.Tensor) -> th.Tensor:
+        """``a = L^{-1} k(Z, x)`` for every output, ``(n_outputs, n_inducing, batch)``."""
+        z = self.inducing_points
+        eye = th.eye(self.n_inducing, dtype=z.dtype, device=z.device)
+        factor = cholesky_with_jitter(self.kernel(z, z) + self.jitter * eye)
+        return th.linalg.solve_triangular(factor, self.kernel(z, inputs), upper=False)
+
+    def forward(self, inputs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """
+        Marginals of ``q(f(x))``.
+
+        :param inputs: ``(batch, input_dim)``
+        :return: ``(mean, variance)``, each ``(n_outputs, batch)``
+        """
+        projection = self._projection(inputs)
+        mean = (projection * self.variational_mean.unsqueeze(-1)).sum(-2)
+        scaled = self.variational_scale.mT @ projection
+        variance = self.kernel.diag(inputs) - projection.pow(2).sum(-2) + scaled.pow(2).sum(-2)
+        return mean, variance.clamp_min(0.0)
+
+    def kl_divergence(self) -> th.Tensor:
+        """``KL(q(v) || N(0, I))`` per output, ``(n_outputs,)``."""
+        scale = self.variational_scale
+        trace = scale.pow(2).sum(dim=(-2, -1))
+        log_det = 2.0 * scale.diagonal(dim1=-2, dim2=-1).log().sum(-1)
+        return 0.5 * (trace + self.variational_mean.pow(2).sum(-1) - self.n_inducing - log_det)
+
+    def expected_log_likelihood(self, inputs: th.Tensor, targets: th.Tensor) -> th.Tensor:
+        """
+        ``sum_i E_{q(f_i)}[log N(y_i | f_i, sigma^2)]`` per output, in closed form.
+
+        :param inputs: ``(batch, input_dim)``
+        :param targets: ``(batch, n_outputs)``
+        :return: ``(n_outputs,)``
+        """
+        mean, variance = self(inputs)
+        noise = self.noise[:, None]
+        residual = (targets.mT - mean).pow(2) + variance
+        return (-0.5 * (math.log(2.0 * math.pi) + noise.log() + residual / noise)).sum(-1)
+
+    def elbo(self, inputs: th.Tensor, targets: th.Tensor, n_data: int, beta: float = 1.0) -> th.Tensor:
+        """
+        ELBO of eq. (4) per output, estimated from a minibatch of a dataset of ``n_data`` points.
+
+        :param inputs: minibatch inputs ``(batch, input_dim)``
+        :param targets: minibatch targets ``(batch, n_outputs)``
+        :param n_data: size of the whole dataset (the likelihood term is scaled by ``n_data / batch``)
+        :param beta: weight of the KL term
+        :return: ``(n_outputs,)``
+        """
+        scale = n_data / inputs.shape[0]
+        return scale * self.expected_log_likelihood(inputs, targets) - beta * self.kl_divergence()
+
+    def loss(self, inputs: th.Tensor, targets: th.Tensor, n_data: int, beta: float = 1.0) -> th.Tensor:
+        """Negative ELBO summed over outputs and divided by ``n_data`` (a per-point scale for Adam)."""
+        return -self.elbo(inputs, targets, n_data, beta).sum() / n_data
+
+
+def fit_variational_head(
+    head: VariationalGPHead,
+    features: Callable[[th.Tensor], th.Tensor],
+    optimizer: th.optim.Optimizer,
+    inputs: th.Tensor,
+    targets: th.Tensor,
+    n_steps: int,
+    batch_size: int,
+    beta: float = 1.0,
+) -> float:
+    """
+    Adam steps on the minibatch ELBO of a variational head on top of ``features`` (end to end when
+    ``features`` has parameters in ``optimizer``).
+
+    :param head: the variational GP head
+    :param features: map from model inputs to the head's inputs (identity for a plain SVGP)
+    :param optimizer: optimiser over every trained parameter
+    :param inputs: all normalised inputs ``(n, input_dim)``
+    :param targets: all normalised targets ``(n, n_outputs)``
+    :param n_steps: number of gradient steps; with 0 the full-data loss is evaluated
+    :param batch_size: minibatch size (the whole dataset when smaller)
+    :param beta: weight of the KL term
+    :return: mean loss over the steps
+    """
+    n = inputs.shape[0]
+    if n_steps == 0:
+        with th.no_grad():
+            return float(head.loss(features(inputs), targets, n, beta))
+    total = 0.0
+    for _ in range(n_steps):
+        if n > batch_size:
+            index = th.randperm(n, device=inputs.device)[:batch_size]
+            batch_inputs, batch_targets = inputs[index], targets[index]
+        else:
+            batch_inputs, batch_targets = inputs, targets
+        loss = head.loss(features(batch_inputs), batch_targets, n, beta)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        total += float(loss.detach())
+    return total / n_steps
+
+
+class SVGPDynamics(DynamicsModel):
+    """
+    SVGP dynamics model: a ``VariationalGPHead`` on the normalised inputs ``[s, enc(a)]``.
+
+    Inducing points are initialised by k-means on the data at the first ``fit`` and learned afterwards; every
+    ``fit`` continues from the current parameters and optimiser state. Each gradient step uses a random
+    minibatch of ``batch_size`` transitions (all of them when fewer) with the ``N / |B|`` scaling, so one
+    step costs ``O(|B| m^2 + m^3)`` whatever the number of transitions. The epistemic variance is the
+    variance of ``q(f(x))``, the aleatoric variance the learned noise.
+
+    :param observation_space: flat Box observation space
+    :param action_space: Discrete or Box action space
+    :param learning_rate: Adam learning rate
+    :param n_inducing: number of inducing points per output dimension
+    :param kernel: ``"rbf"`` or ``"matern52"``
+    :param batch_size: minibatch size of each gradient step
+    :param beta: weight of the KL term of the ELBO (eq. 4)
+    :param lengthscale: initial lengthscale (normalised input units)
+    :param outputscale: initial outputscale (normalised target units)
+    :param noise: initial noise variance (normalised target units)
+    :param min_noise: floor added to the noise variance
+    :param jitter: constant added to the diagonal of ``K_zz``
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        *,
+        learning_rate: float = 1e-2,
+        n_inducing: int = 20,
+        kernel: str = "rbf",
+        batch_size: int = 256,
+        beta: float = 1.0,
+        lengthscale: float = 1.0,
+        outputscale: float = 1.0,
+        noise: float = 0.1,
+        min_noise: float = 1e-6,
+        jitter: float = 1e-6,
+    ) -> None:
+        super().__init__(observation_space, action_space, learning_rate)
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be positive, got {batch_size}")
+        if beta < 0:
+            raise ValueError(f"beta must be non-negative, got {beta}")
+        self.batch_size = batch_size
+        self.beta = beta
+        self.head = VariationalGPHead(
+            self.input_dim,
+            self.obs_dim,
+            n_inducing=n_inducing,
+            kernel=kernel,
+            lengthscale=lengthscale,
+            outputscale=outputscale,
+            noise=noise,
+            min_noise=min_noise,
+            jitter=jitter,
+        )
+        self._build_optimizer()
+        # Eval mode except inside ``fit``: predictions are deterministic from construction on.
+        self.eval()
+
+    def _fit_normalized(self, inputs: th.Tensor, targets: th.Tensor, n_steps: int) -> float:
+        if not bool(self.head.initialized):
+            self.head.initialize_inducing(inputs)
+        assert self.optimizer is not None
+        return fit_variational_head(
+            self.head, nn.Identity(), self.optimizer, inputs, targets, n_steps, self.batch_size, self.beta
+        )
+
+    def _predict_normalized(self, inputs: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        mean, variance = self.head(inputs)
+        return mean.mT, variance.mT, self.head.noise.expand(inputs.shape[0], self.obs_dim)

@@ -1,0 +1,304 @@
+"""The shared machinery of the reactive exploration bonuses: ``r_t = r^e_t + r^i_t`` (section 2.1).
+
+Why a ``VecEnvWrapper`` and not a per-env ``gymnasium.Wrapper``: a reactive bonus needs one model of the
+dynamics, trained on the transitions of *all* environments. A per-env wrapper would hold one model per
+environment (each seeing ``1 / n_envs`` of the data) and, under ``SubprocVecEnv``, train them in the worker
+processes. As a ``VecEnvWrapper`` the bonus is one batched forward pass per step and one model, whatever
+the vectorisation. The cost: the wrapper goes around a ``VecEnv``, so pass the wrapped ``VecEnv`` to the
+algorithm instead of an env id.
+
+Wrapper order (innermost first)::
+
+    gym.make(env_id) -> Monitor -> DummyVecEnv / SubprocVecEnv -> PredictionErrorBonus / VIMEBonus
+        [-> VecNormalize]
+
+With ``Monitor`` inside, the episode statistics (``rollout/ep_rew_mean``), ``evaluate_policy`` (which uses
+Monitor's episode info when the env is Monitor-wrapped) and any callback reading ``info["episode"]``
+report *extrinsic* returns. The wrapper also keeps the extrinsic reward of every step in
+``info["extrinsic_reward"]`` and the bonus in ``info["intrinsic_reward"]``. A ``VecNormalize`` that scales
+rewards must go outside, so that the recorded extrinsic reward is the environment's.
+"""
+
+import math
+import time
+from abc import ABC, abstractmethod
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.running_mean_std import RunningMeanStd
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
+
+__all__ = ["IntrinsicRewardVecEnv", "check_bonus_spaces"]
+
+
+def check_bonus_spaces(wrapper_name: str, observation_space: spaces.Space, action_space: spaces.Space) -> None:
+    """
+    Raise ``ValueError`` naming the wrapper and the space when a bonus wrapper cannot model the transitions.
+
+    :param wrapper_name: name of the wrapper, for the message
+    :param observation_space: must be a flat ``Box``
+    :param action_space: ``Discrete`` or flat ``Box``
+    """
+    if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
+        raise ValueError(
+            f"{wrapper_name} needs a flat Box observation_space, got {observation_space}. "
+            "Flatten Dict observations first (gymnasium.wrappers.FlattenObservation)."
+        )
+    if isinstance(action_space, spaces.Box):
+        if len(action_space.shape) != 1:
+            raise ValueError(f"{wrapper_name} needs a flat Box action_space, got shape {action_space.shape}.")
+    elif not isinstance(action_space, spaces.Discrete):
+        raise ValueError(f"{wrapper_name} supports Discrete and Box action_space, got {action_space}.")
+
+
+def _check_positive_int(name: str, value: int, minimum: int = 1) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+
+
+class IntrinsicRewardVecEnv(VecEnvWrapper, ABC):
+    """
+    Base class of the reward-bonus wrappers: adds ``eta * r^i(s, a, s')`` to every reward and trains the
+    wrapper's own model online from its replay buffer.
+
+    Each step, in order: the bonus of the new transitions is computed with the current model (zero until the
+    model's first update, since an untrained model's output means nothing), the transitions enter the replay
+    buffer, and, once ``learning_starts`` transitions have been collected, every ``train_freq`` steps the model
+    takes ``gradient_steps`` minibatch steps. A step of the ``VecEnv`` adds ``num_envs`` transitions; for an
+    episode end the next state is ``info["terminal_observation"]``, not the reset observation.
+
+    Subclasses implement ``_intrinsic_reward`` (the bonus before ``eta``), ``_train`` and ``_state_modules``.
+
+    :param venv: the vectorised environment to wrap (put ``Monitor`` inside it)
+    :param eta: bonus coefficient, ``r = r^e + eta * r^i``
+    :param learning_rate: Adam learning rate of the wrapper's model
+    :param buffer_size: replay buffer capacity in transitions (over all envs)
+    :param batch_size: minibatch size of a model update
+    :param train_freq: update the model every ``train_freq`` calls to ``step``
+    :param gradient_steps: minibatch updates per training round
+    :param learning_starts: transitions collected before the first update
+    :param seed: seed of the model's initialisation (the minibatches use numpy's global generator, as SB3's
+        replay buffer does, which SB3 algorithms seed)
+    :param device: torch device of the model
+    """
+
+    def __init__(
+        self,
+        venv: VecEnv,
+        eta: float = 1.0,
+        learning_rate: float = 1e-3,
+        buffer_size: int = 100_000,
+        batch_size: int = 64,
+        train_freq: int = 1,
+        gradient_steps: int = 1,
+        learning_starts: int = 64,
+        seed: int | None = None,
+        device: th.device | str = "cpu",
+    ) -> None:
+        name = type(self).__name__
+        if not isinstance(venv, VecEnv):
+            raise ValueError(
+                f"{name} wraps a VecEnv, got venv={type(venv).__name__}; use DummyVecEnv([lambda: Monitor(env)])."
+            )
+        if not (isinstance(eta, (int, float)) and math.isfinite(eta) and eta >= 0):
+            raise ValueError(f"eta must be a finite number >= 0, got {eta!r}")
+        if not (isinstance(learning_rate, (int, float)) and learning_rate > 0):
+            raise ValueError(f"learning_rate must be positive, got {learning_rate!r}")
+        _check_positive_int("buffer_size", buffer_size)
+        _check_positive_int("batch_size", batch_size)
+        _check_positive_int("train_freq", train_freq)
+        _check_positive_int("gradient_steps", gradient_steps, minimum=0)
+        _check_positive_int("learning_starts", learning_starts, minimum=0)
+        check_bonus_spaces(name, venv.observation_space, venv.action_space)
+        super().__init__(venv)
+        self.eta = float(eta)
+        self.learning_rate = float(learning_rate)
+        self.buffer_size = int(buffer_size)
+        self.batch_size = int(batch_size)
+        self.train_freq = int(train_freq)
+        self.gradient_steps = int(gradient_steps)
+        self.learning_starts = int(learning_starts)
+        self.seed_value = seed
+        self.device = th.device(device)
+        self.obs_dim = int(self.observation_space.shape[0])
+        self.replay_buffer = ReplayBuffer(
+            self.buffer_size,
+            self.observation_space,
+            self.action_space,
+            device=self.device,
+            n_envs=self.num_envs,
+            handle_timeout_termination=False,
+        )
+        # Statistics of every state seen (both ends of each transition), so that the bonus does not depend on units.
+        self.obs_rms = RunningMeanStd(shape=(self.obs_dim,))
+        self.num_timesteps = 0
+        self.n_model_updates = 0
+        self.model_loss = math.nan
+        self.last_bonus = np.zeros(self.num_envs, dtype=np.float32)
+        # Seconds spent scoring transitions and training the model, for the experiment tables.
+        self.timings = {"bonus": 0.0, "train": 0.0}
+        self._n_steps = 0
+        self._last_obs: np.ndarray | None = None
+        self._actions: np.ndarray | None = None
+
+    @property
+    def bonus_mean(self) -> float:
+        """Mean bonus ``eta * r^i`` of the latest step over the environments."""
+        return float(self.last_bonus.mean())
+
+    # -- what a subclass provides ------------------------------------------------------------------------
+
+    @abstractmethod
+    def _intrinsic_reward(self, obs: np.ndarray, actions: np.ndarray, next_obs: np.ndarray) -> np.ndarray:
+        """
+        The bonus before ``eta`` of each transition, with the current model.
+
+        :param obs: ``(n_envs, obs_dim)``
+        :param actions: ``(n_envs,)`` or ``(n_envs, act_dim)``
+        :param next_obs: ``(n_envs, obs_dim)``
+        :return: ``(n_envs,)``
+        """
+
+    @abstractmethod
+    def _train(self, gradient_steps: int) -> float:
+        """Minibatch updates of the model from ``self.replay_buffer``; returns the mean loss."""
+
+    @abstractmethod
+    def _state_modules(self) -> dict[str, Any]:
+        """The objects with ``state_dict`` / ``load_state_dict`` that ``save`` and ``load`` round-trip."""
+
+    def _store(self, obs: np.ndarray, actions: np.ndarray, next_obs: np.ndarray) -> None:
+        """Called after the transitions enter the replay buffer, for a model that keeps its own storage."""
+
+    def _extra_state(self) -> dict[str, Any]:
+        """Further state (tensors and numbers) that ``save`` writes; empty by default."""
+        return {}
+
+    def _set_extra_state(self, state: dict[str, Any]) -> None:
+        """Restore what ``_extra_state`` returned."""
+
+    # -- VecEnv interface --------------------------------------------------------------------------------
+
+    def reset(self) -> VecEnvObs:
+        obs = self.venv.reset()
+        # VecEnvWrapper does not forward the reset infos; callbacks (coverage) read them.
+        self.reset_infos = self.venv.reset_infos
+        self._last_obs = np.array(obs, copy=True)
+        return obs
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.array(actions, copy=True)
+        self.venv.step_async(actions)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        if self._last_obs is None or self._actions is None:
+            raise RuntimeError(f"{type(self).__name__}: call reset() before step().")
+        obs, rewards, dones, infos = self.venv.step_wait()
+        self.reset_infos = self.venv.reset_infos
+        next_obs = np.array(obs, copy=True)
+        for i, done in enumerate(dones):
+            if done and infos[i].get("terminal_observation") is not None:
+                next_obs[i] = infos[i]["terminal_observation"]
+        bonus = self.observe(self._last_obs, self._actions, next_obs, rewards, dones, infos)
+        for i, info in enumerate(infos):
+            # setdefault: when bonus wrappers are stacked, the innermost reward is the extrinsic one.
+            info.setdefault("extrinsic_reward", float(rewards[i]))
+            info["intrinsic_reward"] = info.get("intrinsic_reward", 0.0) + float(bonus[i])
+        self._last_obs = np.array(obs, copy=True)
+        return obs, (rewards + bonus).astype(np.float32), dones, infos
+
+    def observe(
+        self,
+        obs: np.ndarray,
+        actions: np.ndarray,
+        next_obs: np.ndarray,
+        rewards: np.ndarray | None = None,
+        dones: np.ndarray | None = None,
+        infos: list[dict[str, Any]] | None = None,
+    ) -> np.ndarray:
+        """
+        Score one batch of real transitions (one per env), store them and train on schedule.
+
+        ``step_wait`` calls this; it is public so that transitions can be fed without an environment.
+
+        :param obs: ``(n_envs, obs_dim)``
+        :param actions: ``(n_envs,)`` or ``(n_envs, act_dim)``
+        :param next_obs: ``(n_envs, obs_dim)`` (terminal observations at episode ends)
+        :param rewards: extrinsic rewards, stored alongside (zeros if None)
+        :param dones: episode ends, stored alongside (False if None)
+        :param infos: step infos, for the replay buffer
+        :return: the bonus ``eta * r^i`` of each transition, ``(n_envs,)``
+        """
+        obs = np.asarray(obs, dtype=np.float32).reshape(self.num_envs, self.obs_dim)
+        next_obs = np.asarray(next_obs, dtype=np.float32).reshape(self.num_envs, self.obs_dim)
+        actions = np.asarray(actions)
+        self.obs_rms.update(np.concatenate([obs, next_obs]).astype(np.float64))
+        start = time.perf_counter()
+        if self.n_model_updates > 0 and self.eta > 0:
+            bonus = self.eta * np.asarray(self._intrinsic_reward(obs, actions, next_obs), dtype=np.float64)
+        else:
+            bonus = np.zeros(self.num_envs)
+        self.timings["bonus"] += time.perf_counter() - start
+        self.replay_buffer.add(
+            obs,
+            next_obs,
+            actions,
+            np.zeros(self.num_envs) if rewards is None else np.asarray(rewards),
+            np.zeros(self.num_envs) if dones is None else np.asarray(dones),
+            infos if infos is not None else [{} for _ in range(self.num_envs)],
+        )
+        self._store(obs, actions, next_obs)
+        self.num_timesteps += self.num_envs
+        self._n_steps += 1
+        if self.num_timesteps >= self.learning_starts and self._n_steps % self.train_freq == 0 and self.gradient_steps > 0:
+            start = time.perf_counter()
+            self.model_loss = float(self._train(self.gradient_steps))
+            self.timings["train"] += time.perf_counter() - start
+            self.n_model_updates += self.gradient_steps
+        self.last_bonus = bonus.astype(np.float32)
+        return self.last_bonus
+
+    # -- persistence -------------------------------------------------------------------------------------
+
+    def save(self, path: str) -> None:
+        """
+        Save the wrapper's models, optimisers, observation statistics and counters (torch state dicts).
+
+        The replay buffer is not saved.
+
+        :param path: file to write
+        """
+        state = {name: module.state_dict() for name, module in self._state_modules().items()}
+        state["obs_rms"] = {
+            "mean": th.as_tensor(self.obs_rms.mean),
+            "var": th.as_tensor(self.obs_rms.var),
+            "count": float(self.obs_rms.count),
+        }
+        state["counters"] = {
+            "num_timesteps": self.num_timesteps,
+            "n_model_updates": self.n_model_updates,
+            "n_steps": self._n_steps,
+        }
+        state["extra"] = self._extra_state()
+        th.save(state, path)
+
+    def load(self, path: str) -> None:
+        """
+        Load what ``save`` wrote into this wrapper, built with the same arguments.
+
+        :param path: file written by ``save``
+        """
+        state = th.load(path, map_location=self.device, weights_only=True)
+        for name, module in self._state_modules().items():
+            module.load_state_dict(state[name])
+        self.obs_rms.mean = state["obs_rms"]["mean"].cpu().numpy().astype(np.float64)
+        self.obs_rms.var = state["obs_rms"]["var"].cpu().numpy().astype(np.float64)
+        self.obs_rms.count = float(state["obs_rms"]["count"])
+        self.num_timesteps = int(state["counters"]["num_timesteps"])
+        self.n_model_updates = int(state["counters"]["n_model_updates"])
+        self._n_steps = int(state["counters"]["n_steps"])
+        self._set_extra_state(state["extra"])
