@@ -1,0 +1,325 @@
+"""
+Aggregation of a suite's runs into the paper's formats: median curves with the 25-75 % band, and a table of
+means with their 90 % Monte Carlo standard error (section 5).
+
+Curves of different lengths (a run that ends at the goal stops there) are extended to a common length by
+holding their last value: coverage and cumulative return do not change after the run has ended. The table
+reports, per (env, method), the values at termination (the last point of each run).
+
+Command line (reads ``<suite>/runs.jsonl``, writes ``results.md`` and one ``<env>.png`` per env)::
+
+    python -m sb3_bae.experiments.aggregate results/unichain --report-dir docs/results
+"""
+
+import argparse
+import dataclasses
+import math
+import os
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from sb3_bae.experiments.exploration import RunResult, load_results
+
+__all__ = [
+    "METHOD_LABELS",
+    "CurveBand",
+    "EnvSummary",
+    "aggregate",
+    "curve_band",
+    "env_slug",
+    "group_results",
+    "latest_results",
+    "main",
+    "markdown_table",
+    "mc_standard_error",
+    "pad_curve",
+    "plot_env",
+    "summarize_group",
+]
+
+# The paper's names of the methods, for tables and legends
+METHOD_LABELS: dict[str, str] = {
+    "random": "Random",
+    "ppo_entropy": "pi-Entropy",
+    "ppo_l2": "l2 Error",
+    "ppo_vime": "VIME",
+    "bae_ensemble": "BAE DeepEns",
+    "bae_svgp": "BAE GP",
+    "bae_deep_kernel": "BAE DK",
+    "bae_exact_gp": "BAE ExactGP",
+}
+
+# The confidence level of the tables: 90 %, two-sided normal quantile
+MC_Z = 1.645
+
+
+def env_slug(env_id: str) -> str:
+    """
+    :param env_id: a gymnasium env id (``sb3_bae/Unichain-v0``)
+    :return: a file-name-safe version (``sb3_bae-Unichain-v0``, as the RL Zoo names its folders)
+    """
+    return env_id.replace("/", "-")
+
+
+@dataclasses.dataclass
+class CurveBand:
+    """
+    Per-step statistics over seeds.
+
+    :param steps: real step of each point (1-based)
+    :param median: median over seeds
+    :param lower: 25th percentile
+    :param upper: 75th percentile
+    :param n: number of seeds
+    """
+
+    steps: np.ndarray
+    median: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    n: int
+
+
+def pad_curve(curve: Sequence[float], length: int) -> np.ndarray:
+    """
+    Extend a curve to ``length`` points by holding its last value (a run that ended keeps its final value).
+
+    :param curve: the values after each real step (at least one)
+    :param length: target length (at least ``len(curve)``)
+    :return: the padded curve
+    """
+    values = np.asarray(curve, dtype=float)
+    if values.ndim != 1 or len(values) == 0:
+        raise ValueError("A curve must be a non-empty 1-D sequence")
+    if length < len(values):
+        raise ValueError(f"Cannot pad a curve of {len(values)} points to {length}")
+    return np.concatenate([values, np.full(length - len(values), values[-1])])
+
+
+def curve_band(curves: Sequence[Sequence[float]], length: int | None = None) -> CurveBand:
+    """
+    Median and 25-75 % band over seeds, step by step (linear-interpolation percentiles, numpy's default).
+
+    :param curves: one curve per seed
+    :param length: number of points (default: the longest curve); shorter curves hold their last value
+    :return: the band
+    """
+    if len(curves) == 0:
+        raise ValueError("No curves to aggregate")
+    length = max(len(curve) for curve in curves) if length is None else length
+    stacked = np.stack([pad_curve(curve, length) for curve in curves])
+    lower, median, upper = np.percentile(stacked, [25.0, 50.0, 75.0], axis=0)
+    return CurveBand(np.arange(1, length + 1), median, lower, upper, len(curves))
+
+
+def mc_standard_error(values: Sequence[float]) -> float:
+    """
+    The 90 % Monte Carlo standard error of a mean, ``1.645 * sd / sqrt(n)`` with the sample standard deviation.
+
+    :param values: one value per seed
+    :return: the half-width (0 for fewer than two values)
+    """
+    values = np.asarray(values, dtype=float)
+    if len(values) < 2:
+        return 0.0
+    return MC_Z * float(np.std(values, ddof=1)) / math.sqrt(len(values))
+
+
+@dataclasses.dataclass
+class EnvSummary:
+    """
+    One (env, method) row of the table.
+
+    :param env_id: env id
+    :param method: method name
+    :param n: number of seeds
+    :param coverage_mean: mean final coverage
+    :param coverage_error: its 90 % Monte Carlo standard error
+    :param return_mean: mean final cumulative extrinsic return
+    :param return_error: its 90 % Monte Carlo standard error
+    :param n_solved: seeds that reached the goal
+    :param median_steps_to_goal: median steps to goal over the solved seeds (``None`` if none)
+    :param mean_seconds: mean wall seconds per run
+    """
+
+    env_id: str
+    method: str
+    n: int
+    coverage_mean: float
+    coverage_error: float
+    return_mean: float
+    return_error: float
+    n_solved: int
+    median_steps_to_goal: float | None
+    mean_seconds: float
+
+
+def summarize_group(runs: Sequence[RunResult]) -> EnvSummary:
+    """
+    :param runs: the runs of one (env, method), one per seed
+    :return: the row
+    """
+    if not runs:
+        raise ValueError("No runs to summarize")
+    coverage = [run.coverage[-1] if run.coverage else run.final_coverage for run in runs]
+    returns = [run.returns[-1] if run.returns else 0.0 for run in runs]
+    steps = [run.steps_to_goal for run in runs if run.solved and run.steps_to_goal is not None]
+    return EnvSummary(
+        env_id=runs[0].env_id,
+        method=runs[0].method,
+        n=len(runs),
+        coverage_mean=float(np.mean(coverage)),
+        coverage_error=mc_standard_error(coverage),
+        return_mean=float(np.mean(returns)),
+        return_error=mc_standard_error(returns),
+        n_solved=len(steps),
+        median_steps_to_goal=float(np.median(steps)) if steps else None,
+        mean_seconds=float(np.mean([run.wall_seconds for run in runs])),
+    )
+
+
+def group_results(results: Iterable[RunResult]) -> dict[str, dict[str, list[RunResult]]]:
+    """
+    :param results: runs
+    :return: env id -> method -> runs sorted by seed (envs and methods in first-seen order)
+    """
+    groups: dict[str, dict[str, list[RunResult]]] = {}
+    for result in results:
+        groups.setdefault(result.env_id, {}).setdefault(result.method, []).append(result)
+    for methods in groups.values():
+        for runs in methods.values():
+            runs.sort(key=lambda run: run.seed)
+    return groups
+
+
+def latest_results(results: Iterable[RunResult]) -> list[RunResult]:
+    """
+    Keep one run per (env, method, seed): the last one (a results file may hold reruns with other settings).
+
+    :param results: runs in file order
+    :return: the kept runs, in first-seen order
+    """
+    latest: dict[tuple[str, str, int], RunResult] = {}
+    for result in results:
+        latest[(result.env_id, result.method, result.seed)] = result
+    return list(latest.values())
+
+
+def _label(method: str) -> str:
+    return METHOD_LABELS.get(method, method)
+
+
+def markdown_table(results: Iterable[RunResult]) -> str:
+    """
+    The paper's table: per (env, method), mean +- 90 % MC standard error at termination of the coverage and the
+    cumulative extrinsic return, seeds solved and the median steps to goal over the solved seeds.
+
+    :param results: runs
+    :return: a Markdown table
+    """
+    header = [
+        "env",
+        "method",
+        "seeds",
+        "final coverage (mean +- 90% MC s.e.)",
+        "final return (mean +- 90% MC s.e.)",
+        "solved",
+        "median steps to goal",
+        "s / run",
+    ]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for env_id, methods in group_results(results).items():
+        for method, runs in methods.items():
+            row = summarize_group(runs)
+            steps = "-" if row.median_steps_to_goal is None else f"{row.median_steps_to_goal:g}"
+            cells = [
+                env_id,
+                _label(method),
+                str(row.n),
+                f"{row.coverage_mean:.3f} +- {row.coverage_error:.3f}",
+                f"{row.return_mean:.3g} +- {row.return_error:.2g}",
+                f"{row.n_solved}/{row.n}",
+                steps,
+                f"{row.mean_seconds:.3g}",
+            ]
+            lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_env(env_id: str, methods: dict[str, list[RunResult]], path: str | os.PathLike) -> Path:
+    """
+    One figure for an env: coverage and cumulative return against real steps, the median of each method with
+    its 25-75 % band.
+
+    :param env_id: env id (the title)
+    :param methods: method -> runs
+    :param path: PNG file to write
+    :return: the path
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
+    for method, runs in methods.items():
+        length = max(run.total_timesteps for run in runs)
+        for ax, attribute in zip(axes, ("coverage", "returns")):
+            band = curve_band([getattr(run, attribute) for run in runs], length)
+            (line,) = ax.plot(band.steps, band.median, label=f"{_label(method)} (n={band.n})")
+            ax.fill_between(band.steps, band.lower, band.upper, color=line.get_color(), alpha=0.2, linewidth=0)
+    axes[0].set(xlabel="real steps", ylabel="coverage (fraction of states visited)", ylim=(0, 1.02))
+    axes[1].set(xlabel="real steps", ylabel="cumulative extrinsic return")
+    axes[0].legend(fontsize="small")
+    fig.suptitle(f"{env_id}: median and 25-75% band over seeds")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def aggregate(results: Iterable[RunResult], report_dir: str | os.PathLike) -> list[Path]:
+    """
+    Write ``results.md`` (the table) and one ``<env>.png`` per env.
+
+    :param results: runs
+    :param report_dir: output folder
+    :return: the written paths
+    """
+    results = list(results)
+    report_dir = Path(report_dir)
+    report_dir.mkdir(parents=True, exist_ok=True)
+    table = report_dir / "results.md"
+    table.write_text(markdown_table(results))
+    paths = [table]
+    for env_id, methods in group_results(results).items():
+        paths.append(plot_env(env_id, methods, report_dir / f"{env_slug(env_id)}.png"))
+    return paths
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """
+    Command-line entry point (see the module docstring).
+
+    :param argv: arguments, ``None`` for ``sys.argv``
+    """
+    parser = argparse.ArgumentParser(description="Aggregate a suite's runs into a Markdown table and plots.")
+    parser.add_argument("suite", help="suite folder (holding runs.jsonl) or a JSON-lines results file")
+    parser.add_argument("--report-dir", default=None, help="output folder (default: the suite folder)")
+    args = parser.parse_args(argv)
+    source = Path(args.suite)
+    runs_file = source / "runs.jsonl" if source.is_dir() else source
+    results = latest_results(load_results(runs_file))
+    if not results:
+        parser.error(f"No runs in {runs_file}")
+    report_dir = args.report_dir or (source if source.is_dir() else source.parent)
+    for path in aggregate(results, report_dir):
+        print(f"Wrote {path}")
+    print(markdown_table(results))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,416 @@
+"""
+Experiment suites: methods x envs x seeds in parallel processes, on top of ``exploration.run_single``.
+
+Each run follows the paper's protocol by default: one episode of the env's time limit T, ending at the first
+step that reaches the goal (``--no-stop-at-goal`` runs on to T). A suite folder ``--out`` holds::
+
+    runs.jsonl                       one RunResult per finished run (the format of exploration.load_results)
+    curves/<env>/<method>_<seed>.csv per-step curves: step, coverage, return, solved, steps_to_goal
+    results.md, <env>.png            the table and the plots (``aggregate.py``; ``--report-dir`` moves them)
+    runs/<env>/<method>_<seed>/ ...  TensorBoard dashboards (``tensorboard.py``; ``--tensorboard-log`` moves them)
+
+A run counts as finished once its line is in ``runs.jsonl`` (written last, after its CSV and TensorBoard run):
+rerunning the same command after an interruption skips the finished runs and does the others. Runs with other
+settings (timesteps, kwargs, stop at goal) are different runs.
+
+Local (the default backend, one torch thread per process)::
+
+    python -m sb3_bae.experiments.suite --methods random ppo_entropy bae_svgp --envs sb3_bae/Unichain-v0 \\
+        --seeds 20 --n-jobs 2 --out results/unichain
+
+On a cluster with Ray (optional: ``pip install sb3-bae[cluster]``; each run is a one-CPU Ray task, results come
+back to the driver, which writes every file; every node needs sb3-bae installed)::
+
+    ray start --head                  # on the head node; `ray start --address=<head>:6379` on the others
+    python -m sb3_bae.experiments.suite ... --backend ray --ray-address auto --out results/unichain
+
+(also installed as the console script ``sb3-bae-suite``).
+"""
+
+import argparse
+import csv
+import dataclasses
+import fnmatch
+import json
+import os
+import sys
+import traceback
+from collections.abc import Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+from sb3_bae.experiments.aggregate import aggregate, env_slug, markdown_table
+from sb3_bae.experiments.exploration import (
+    METHODS,
+    RunResult,
+    default_timesteps,
+    get_runner,
+    load_results,
+    run_key,
+    run_single,
+)
+from sb3_bae.experiments.tensorboard import run_dir, write_dashboards, write_run
+
+__all__ = [
+    "BACKENDS",
+    "CURVE_COLUMNS",
+    "Job",
+    "curve_path",
+    "kwargs_for_method",
+    "main",
+    "plan_jobs",
+    "read_curves",
+    "run_suite",
+    "write_curves",
+]
+
+BACKENDS = ("local", "ray")
+CURVE_COLUMNS = ("step", "coverage", "return", "solved", "steps_to_goal")
+RUNS_FILE = "runs.jsonl"
+
+
+@dataclasses.dataclass(frozen=True)
+class Job:
+    """
+    One run to do.
+
+    :param method: a key of ``exploration.METHODS``
+    :param env_id: env id
+    :param seed: seed
+    :param total_timesteps: real steps
+    :param env_kwargs: ``gym.make`` keyword arguments
+    :param method_kwargs: runner keyword arguments
+    :param stop_at_goal: end the run at the goal
+    """
+
+    method: str
+    env_id: str
+    seed: int
+    total_timesteps: int
+    env_kwargs: dict[str, Any]
+    method_kwargs: dict[str, Any]
+    stop_at_goal: bool
+
+    @property
+    def key(self) -> str:
+        """The run's identity, as ``RunResult.key``."""
+        return run_key(
+            self.method, self.env_id, self.seed, self.total_timesteps, self.env_kwargs, self.method_kwargs, self.stop_at_goal
+        )
+
+
+def kwargs_for_method(method: str, method_kwargs: dict[str, dict[str, Any]] | None) -> dict[str, Any]:
+    """
+    The runner keyword arguments of one method.
+
+    :param method: method name
+    :param method_kwargs: ``{pattern: kwargs}``, patterns being method names or shell-style wildcards
+        (``"bae_*"``); every matching entry applies, in order, later ones winning
+    :return: the merged keyword arguments
+    """
+    merged: dict[str, Any] = {}
+    for pattern, kwargs in (method_kwargs or {}).items():
+        if not isinstance(kwargs, dict):
+            raise ValueError(f"method_kwargs[{pattern!r}] must be a dict of runner kwargs, got {kwargs!r}")
+        if fnmatch.fnmatchcase(method, pattern):
+            merged.update(kwargs)
+    return merged
+
+
+def plan_jobs(
+    methods: Sequence[str],
+    env_ids: Sequence[str],
+    seeds: Sequence[int],
+    total_timesteps: int | None = None,
+    env_kwargs: dict[str, Any] | None = None,
+    method_kwargs: dict[str, dict[str, Any]] | None = None,
+    stop_at_goal: bool = True,
+) -> list[Job]:
+    """
+    Every (env, method, seed) of a suite.
+
+    :param methods: method names
+    :param env_ids: env ids
+    :param seeds: seeds
+    :param total_timesteps: real steps per run, ``None`` for each env's T
+    :param env_kwargs: ``gym.make`` keyword arguments of every env
+    :param method_kwargs: ``{method name or pattern: runner kwargs}`` (see ``kwargs_for_method``)
+    :param stop_at_goal: end every run at the goal (the paper's protocol)
+    :return: the jobs, env by env, method by method, seed by seed
+    """
+    for method in methods:
+        get_runner(method)  # fail fast on an unknown or unavailable method
+    env_kwargs = dict(env_kwargs or {})
+    jobs = []
+    for env_id in env_ids:
+        steps = int(total_timesteps) if total_timesteps is not None else default_timesteps(env_id, env_kwargs)
+        for method in methods:
+            kwargs = kwargs_for_method(method, method_kwargs)
+            jobs.extend(Job(method, env_id, int(seed), steps, env_kwargs, kwargs, bool(stop_at_goal)) for seed in seeds)
+    return jobs
+
+
+def curve_path(out: str | os.PathLike, env_id: str, method: str, seed: int) -> Path:
+    """
+    :param out: suite folder
+    :param env_id: env id
+    :param method: method name
+    :param seed: seed
+    :return: ``<out>/curves/<env>/<method>_<seed>.csv``
+    """
+    return Path(out) / "curves" / env_slug(env_id) / f"{method}_{seed}.csv"
+
+
+def write_curves(path: str | os.PathLike, result: RunResult) -> Path:
+    """
+    Write a run's per-step curves as CSV (atomically: a temporary file renamed).
+
+    Columns: ``step`` (real step, from 1), ``coverage``, ``return`` (cumulative extrinsic), ``solved`` (1 from the
+    step that reached the goal on), ``steps_to_goal`` (the run's, empty if never reached).
+
+    :param path: the CSV file
+    :param result: the run
+    :return: the path
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    goal = result.steps_to_goal if result.solved else None
+    tmp = path.with_suffix(".csv.tmp")
+    with open(tmp, "w", newline="") as file:
+        writer = csv.writer(file)
+        writer.writerow(CURVE_COLUMNS)
+        for step, (coverage, ret) in enumerate(zip(result.coverage, result.returns), start=1):
+            solved = int(goal is not None and step >= goal)
+            writer.writerow([step, repr(float(coverage)), repr(float(ret)), solved, "" if goal is None else goal])
+    os.replace(tmp, path)
+    return path
+
+
+def read_curves(path: str | os.PathLike) -> dict[str, list[float]]:
+    """
+    :param path: a CSV written by ``write_curves``
+    :return: column -> values (``steps_to_goal`` entries are ``None`` when the run never reached the goal)
+    """
+    columns: dict[str, list[Any]] = {name: [] for name in CURVE_COLUMNS}
+    with open(path, newline="") as file:
+        for row in csv.DictReader(file):
+            for name in CURVE_COLUMNS:
+                value = row[name]
+                columns[name].append(None if value == "" else (int(value) if name in ("step", "solved") else float(value)))
+    return columns
+
+
+def _append_line(path: Path, line: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "ab+") as file:
+        # An interrupted write may have left a partial last line: start a fresh one
+        file.seek(0, os.SEEK_END)
+        if file.tell() > 0:
+            file.seek(-1, os.SEEK_END)
+            if file.read(1) != b"\n":
+                file.write(b"\n")
+        file.write(line.encode() + b"\n")
+        file.flush()
+        os.fsync(file.fileno())
+
+
+def _execute(job: Job) -> tuple[Job, RunResult | None, str | None]:
+    # One torch thread per run: the runs of a suite share the machine's cores
+    os.environ["OMP_NUM_THREADS"] = "1"
+    import torch as th
+
+    th.set_num_threads(1)
+    try:
+        result = run_single(
+            job.method, job.env_id, job.seed, job.total_timesteps, job.env_kwargs, job.stop_at_goal, **job.method_kwargs
+        )
+    except Exception:
+        return job, None, traceback.format_exc()
+    return job, result, None
+
+
+def _init_worker() -> None:
+    os.environ["OMP_NUM_THREADS"] = "1"
+
+
+def _local_results(jobs: Sequence[Job], n_jobs: int) -> Iterator[tuple[Job, RunResult | None, str | None]]:
+    if n_jobs <= 1:
+        for job in jobs:
+            yield _execute(job)
+        return
+    with ProcessPoolExecutor(max_workers=n_jobs, mp_context=get_context("spawn"), initializer=_init_worker) as pool:
+        futures = [pool.submit(_execute, job) for job in jobs]
+        try:
+            for future in as_completed(futures):
+                yield future.result()
+        except BaseException:
+            for future in futures:
+                future.cancel()
+            raise
+
+
+def _ray_results(jobs: Sequence[Job], address: str | None) -> Iterator[tuple[Job, RunResult | None, str | None]]:
+    try:
+        import ray
+    except ImportError as error:
+        raise ImportError("--backend ray needs Ray, an optional extra: pip install 'sb3-bae[cluster]'") from error
+    if not ray.is_initialized():
+        ray.init(address=address, runtime_env={"env_vars": {"OMP_NUM_THREADS": "1"}})
+    remote = ray.remote(num_cpus=1)(_execute)
+    pending = [remote.remote(job) for job in jobs]
+    try:
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            yield ray.get(ready[0])
+    except BaseException:
+        for ref in pending:
+            ray.cancel(ref)
+        raise
+
+
+def _progress(total: int, initial: int, enabled: bool) -> Any:
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, initial=initial, desc="suite", unit="run", disable=not enabled, dynamic_ncols=True)
+
+
+def run_suite(
+    methods: Sequence[str],
+    env_ids: Sequence[str],
+    seeds: Sequence[int],
+    out: str | os.PathLike,
+    total_timesteps: int | None = None,
+    n_jobs: int = 1,
+    backend: str = "local",
+    env_kwargs: dict[str, Any] | None = None,
+    method_kwargs: dict[str, dict[str, Any]] | None = None,
+    stop_at_goal: bool = True,
+    tensorboard_log: str | os.PathLike | None = "",
+    report_dir: str | os.PathLike | None = None,
+    ray_address: str | None = None,
+    progress: bool = True,
+) -> list[RunResult]:
+    """
+    Run every (env, method, seed) not yet finished in ``out``, then aggregate all of them.
+
+    :param methods: method names (keys of ``exploration.METHODS``)
+    :param env_ids: env ids
+    :param seeds: seeds
+    :param out: suite folder (see the module docstring)
+    :param total_timesteps: real steps per run, ``None`` for each env's T
+    :param n_jobs: parallel processes of the local backend (1 runs in this process)
+    :param backend: ``"local"`` (processes on this machine) or ``"ray"`` (needs the ``cluster`` extra)
+    :param env_kwargs: ``gym.make`` keyword arguments of every env
+    :param method_kwargs: ``{method name or pattern: runner kwargs}`` (see ``kwargs_for_method``)
+    :param stop_at_goal: end every run at its first step that reaches the goal (the paper's protocol)
+    :param tensorboard_log: TensorBoard root; ``""`` for ``<out>/runs``, ``None`` for no dashboards
+    :param report_dir: folder of the table and plots, ``None`` for ``out``
+    :param ray_address: Ray cluster address (``"auto"``, ``"ray://host:10001"``), ``None`` for Ray's default
+    :param progress: show a progress bar
+    :return: the results of the requested runs (finished before and now), in job order
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"Unknown backend {backend!r}, expected one of {BACKENDS}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    tb_root = None if tensorboard_log is None else Path(tensorboard_log or out / "runs")
+    jobs = plan_jobs(methods, env_ids, seeds, total_timesteps, env_kwargs, method_kwargs, stop_at_goal)
+    runs_file = out / RUNS_FILE
+    done = {result.key: result for result in load_results(runs_file)}
+
+    # Finished runs whose files went missing get them back from their results line
+    for job in jobs:
+        result = done.get(job.key)
+        if result is None:
+            continue
+        if not curve_path(out, job.env_id, job.method, job.seed).exists():
+            write_curves(curve_path(out, job.env_id, job.method, job.seed), result)
+        if tb_root is not None and not run_dir(tb_root, job.env_id, job.method, job.seed).exists():
+            write_run(tb_root, result)
+
+    todo = [job for job in jobs if job.key not in done]
+    if len(todo) < len(jobs):
+        print(f"Resuming: {len(jobs) - len(todo)} of {len(jobs)} runs already in {runs_file}", file=sys.stderr)
+    results = _ray_results(todo, ray_address) if backend == "ray" and todo else _local_results(todo, n_jobs)
+    failures = []
+    with _progress(len(jobs), len(jobs) - len(todo), progress) as bar:
+        for job, result, error in results:
+            bar.update(1)
+            if result is None:
+                failures.append(job)
+                bar.write(f"Run {job.method} {job.env_id} seed {job.seed} failed:\n{error}")
+                continue
+            write_curves(curve_path(out, job.env_id, job.method, job.seed), result)
+            if tb_root is not None:
+                write_run(tb_root, result)
+            # Last: the line marks the run as finished
+            _append_line(runs_file, result.to_json())
+            done[job.key] = result
+            goal = f"goal at {result.steps_to_goal}" if result.solved else "no goal"
+            bar.set_postfix_str(f"{job.method} seed {job.seed}: coverage {result.final_coverage:.2f}, {goal}")
+
+    finished = [done[job.key] for job in jobs if job.key in done]
+    if finished:
+        aggregate(finished, report_dir or out)
+        if tb_root is not None:
+            write_dashboards(tb_root, finished, runs=False)
+    if failures:
+        raise RuntimeError(f"{len(failures)} run(s) failed; the others are saved, rerun the command to retry them")
+    return finished
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """
+    Command-line entry point (see the module docstring).
+
+    :param argv: arguments, ``None`` for ``sys.argv``
+    """
+    parser = argparse.ArgumentParser(description="Run an exploration suite (methods x envs x seeds) and aggregate it.")
+    parser.add_argument("--methods", nargs="+", required=True, choices=sorted(METHODS), help="methods to run")
+    parser.add_argument("--envs", nargs="+", required=True, help="env ids (e.g. sb3_bae/Unichain-v0)")
+    parser.add_argument("--seeds", type=int, default=20, help="number of seeds: runs use seeds first..first+N-1")
+    parser.add_argument("--first-seed", type=int, default=0, help="the first seed")
+    parser.add_argument("--n-jobs", type=int, default=1, help="parallel processes of the local backend")
+    parser.add_argument(
+        "--backend", choices=BACKENDS, default="local", help="where the runs go (ray: pip install sb3-bae[cluster])"
+    )
+    parser.add_argument("--ray-address", default=None, help="Ray cluster address (e.g. auto)")
+    parser.add_argument("--out", required=True, help="suite folder (results, curves, default report and dashboards)")
+    parser.add_argument("--report-dir", default=None, help="folder of results.md and the plots (default: --out)")
+    parser.add_argument("--tensorboard-log", default="", help="TensorBoard root (default: <out>/runs; 'none' for none)")
+    parser.add_argument("--timesteps", type=int, default=None, help="real steps per run (default: the env's T)")
+    parser.add_argument("--env-kwargs", type=json.loads, default={}, help="gym.make kwargs of every env, as JSON")
+    parser.add_argument(
+        "--method-kwargs",
+        type=json.loads,
+        default={},
+        help='runner kwargs per method as JSON, keys may be patterns: \'{"bae_*": {"horizon": 20}}\'',
+    )
+    parser.add_argument("--no-stop-at-goal", action="store_true", help="run on to T after reaching the goal")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    args = parser.parse_args(argv)
+    if args.seeds < 1:
+        parser.error("--seeds must be positive")
+    results = run_suite(
+        args.methods,
+        args.envs,
+        range(args.first_seed, args.first_seed + args.seeds),
+        out=args.out,
+        total_timesteps=args.timesteps,
+        n_jobs=args.n_jobs,
+        backend=args.backend,
+        env_kwargs=args.env_kwargs,
+        method_kwargs=args.method_kwargs,
+        stop_at_goal=not args.no_stop_at_goal,
+        tensorboard_log=None if args.tensorboard_log.lower() == "none" else args.tensorboard_log,
+        report_dir=args.report_dir,
+        ray_address=args.ray_address,
+        progress=not args.no_progress,
+    )
+    print(markdown_table(results))
+
+
+if __name__ == "__main__":
+    main()
