@@ -164,3 +164,17 @@ def test_callback_reads_extrinsic_reward_and_steps_to_goal():
     assert callback.solved and callback.coverage[-1] == 1.0
     assert increments[callback.steps_to_goal - 1] == pytest.approx(1.0)
     assert np.all(increments[: callback.steps_to_goal - 1] < 1.0)
+
+
+def test_callback_reads_reset_infos_through_sb3_vec_wrappers():
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from sb3_bae.metrics import CoverageCallback
+
+    venv = VecNormalize(make_vec_env("sb3_bae/Unichain-v0", n_envs=2, seed=0))
+    callback = CoverageCallback()
+    PPO("MlpPolicy", venv, n_steps=16, batch_size=16, seed=0).learn(32, callback=callback)
+    assert len(callback.coverage) == 32
+    assert callback.coverage[0] >= 1 / 50  # the spawn state counted although VecNormalize hides reset_infos

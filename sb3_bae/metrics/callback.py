@@ -65,8 +65,16 @@ class CoverageCallback(BaseCallback):
         n_envs = self.training_env.num_envs
         if len(self._running_returns) != n_envs:
             self._running_returns = np.zeros(n_envs)
-        for info in self.training_env.reset_infos:
+        for info in self._reset_infos():
             self.tracker.observe_reset(info)
+
+    def _reset_infos(self) -> list[dict[str, Any]]:
+        # SB3's own VecEnvWrappers (VecNormalize, VecMonitor, ...) do not forward ``reset_infos``: read them from
+        # the innermost VecEnv that has them.
+        venv = self.training_env
+        while not any(venv.reset_infos) and hasattr(venv, "venv"):
+            venv = venv.venv
+        return venv.reset_infos
 
     def _on_step(self) -> bool:
         assert self.tracker is not None
@@ -87,7 +95,7 @@ class CoverageCallback(BaseCallback):
                 self.logger.record_mean("exploration/episode_return", self._running_returns[i])
                 self._running_returns[i] = 0.0
                 # The VecEnv has already reset this env; its new initial state is visited too
-                self.tracker.observe_reset(self.training_env.reset_infos[i])
+                self.tracker.observe_reset(self._reset_infos()[i])
 
         self.logger.record("exploration/coverage", self.tracker.final_coverage)
         self.logger.record("exploration/cumulative_return", self._total_return)
