@@ -88,6 +88,10 @@ def imagine(
     buffer.reset()
     policy.set_training_mode(False)
 
+    action_low = action_high = None
+    if isinstance(action_space, spaces.Box):
+        action_low = th.as_tensor(action_space.low, device=device)
+        action_high = th.as_tensor(action_space.high, device=device)
     obs = start_obs.to(device=device, dtype=th.float32)
     episode_starts = np.ones(n_trajectories, dtype=np.float32)
     eig_sum, eig_max, reward_sum = 0.0, 0.0, th.zeros(n_trajectories, device=device)
@@ -96,10 +100,11 @@ def imagine(
         for step in range(horizon):
             actions, values, log_probs = policy(obs)
             model_actions = actions
-            if isinstance(action_space, spaces.Box):
-                low = th.as_tensor(action_space.low, device=device)
-                high = th.as_tensor(action_space.high, device=device)
-                model_actions = policy.unscale_action(actions) if policy.squash_output else actions.clamp(low, high)
+            if action_low is not None and policy.squash_output:
+                # torch version of ``policy.unscale_action``: from [-1, 1] to the action bounds
+                model_actions = action_low + 0.5 * (actions + 1.0) * (action_high - action_low)
+            elif action_low is not None:
+                model_actions = actions.clamp(action_low, action_high)
             next_obs, information_gain = dynamics.step(obs.to(dynamics.device), model_actions.to(dynamics.device))
             next_obs, information_gain = next_obs.to(device, th.float32), information_gain.to(device, th.float32)
             if not (bool(th.isfinite(next_obs).all()) and bool(th.isfinite(information_gain).all())):
