@@ -298,3 +298,35 @@ def test_warns_when_warm_up_covers_the_run():
     model = BAEPPO("MlpPolicy", "sb3_bae/Unichain-v0", dynamics="ensemble", dynamics_kwargs={"n_members": 2}, **TINY)
     with pytest.warns(UserWarning, match="learning_starts"):
         model.learn(3)
+
+
+@pytest.mark.parametrize(("sampling", "expect_spread"), [("predictive", True), ("epistemic", False)])
+def test_imagined_sampling_with_or_without_observation_noise(sampling, expect_spread):
+    env = gym.make("sb3_bae/Unichain-v0")
+
+    class NoisyOnly(ScriptedDynamics):
+        def _predict_normalized(self, inputs):
+            mean = th.zeros(inputs.shape[0], self.obs_dim, dtype=inputs.dtype)
+            return mean, th.zeros_like(mean), th.full_like(mean, 0.01)  # no epistemic, only aleatoric variance
+
+    model = BAEPPO("MlpPolicy", env, dynamics=NoisyOnly(env.observation_space, env.action_space), seed=0,
+                   imagined_sampling=sampling, **TINY)  # fmt: skip
+    model.learn(6)
+    # flattened by the update as (K trajectories x J steps, obs_dim); all trajectories start from the same state
+    observations = model._imagined_buffers[4].observations.reshape(2, 4, 2)
+    assert (observations.std(axis=0).max() > 1e-4) == expect_spread
+
+
+def test_dynamics_step_without_aleatoric_noise():
+    from sb3_bae.dynamics import make_dynamics
+
+    env = gym.make("sb3_bae/Unichain-v0")
+    obs, actions = th.randn(5, 2), th.tensor([0, 1, 2, 0, 1])
+    scripted = ScriptedDynamics(env.observation_space, env.action_space, epistemic=0.0)
+    next_obs, _ = scripted.step(obs, actions, aleatoric=False)
+    th.testing.assert_close(next_obs, scripted.predict(obs, actions).mean)
+    ensemble = make_dynamics("ensemble", env.observation_space, env.action_space, n_members=3)
+    next_obs, _ = ensemble.step(obs, actions, generator=th.Generator().manual_seed(0), aleatoric=False)
+    means, _ = ensemble.predict_members(obs, actions)
+    # every row is exactly one member's mean
+    assert all(any(th.allclose(next_obs[i], means[m, i]) for m in range(3)) for i in range(5))

@@ -90,6 +90,9 @@ class BAEPPO(PPO):
     :param imagined_obs_margin: imagined states are clipped to the range of the real data widened by this
         fraction of it on each side (and to the observation space's bounds)
     :param imagined_reward_bound: imagined rewards are clipped to ``[-bound, bound]``
+    :param imagined_sampling: ``"predictive"`` draws imagined next states from the posterior predictive;
+        ``"epistemic"`` from the posterior of the latent dynamics only (no observation noise), so that noise on
+        the observations does not make imagined trajectories diffuse like a random walk
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     """
 
@@ -139,6 +142,7 @@ class BAEPPO(PPO):
         real_update: bool = False,
         imagined_obs_margin: float = 0.5,
         imagined_reward_bound: float = 1e3,
+        imagined_sampling: Literal["predictive", "epistemic"] = "predictive",
         _init_setup_model: bool = True,
     ) -> None:
         if env is not None and not isinstance(env, str):
@@ -184,6 +188,8 @@ class BAEPPO(PPO):
             raise ValueError(f"planning_batch_size must be >= 2, got {planning_batch_size}")
         if not (callable(extrinsic_reward) or extrinsic_reward in ("none", "learned")):
             raise ValueError(f"extrinsic_reward must be 'none', 'learned' or a callable, got {extrinsic_reward!r}")
+        if imagined_sampling not in ("predictive", "epistemic"):
+            raise ValueError(f"imagined_sampling must be 'predictive' or 'epistemic', got {imagined_sampling!r}")
         if not isinstance(dynamics, (str, DynamicsModel)):
             raise ValueError(f"dynamics must be a model name or a DynamicsModel instance, got {type(dynamics).__name__}")
         self.dynamics_name_or_model = dynamics
@@ -202,6 +208,7 @@ class BAEPPO(PPO):
         self.real_update = real_update
         self.imagined_obs_margin = float(imagined_obs_margin)
         self.imagined_reward_bound = float(imagined_reward_bound)
+        self.imagined_sampling = imagined_sampling
         self.transition_dataset: TransitionDataset | None = None
         # Cumulative wall-clock seconds of each planning phase, for experiments and logs.
         self.timings = {"fit": 0.0, "imagine": 0.0, "update": 0.0}
@@ -312,6 +319,7 @@ class BAEPPO(PPO):
             termination_fn=self.termination_fn,
             reward_bound=self.imagined_reward_bound,
             real_step=self.num_timesteps,
+            aleatoric=self.imagined_sampling == "predictive",
         )
         self.timings["imagine"] += time.perf_counter() - start
 

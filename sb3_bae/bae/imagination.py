@@ -55,6 +55,7 @@ def imagine(
     termination_fn: TerminationFn | None = None,
     reward_bound: float = 1e3,
     real_step: int = 0,
+    aleatoric: bool = True,
 ) -> ImaginationStats:
     """
     Fill ``buffer`` with ``buffer.n_envs`` imagined trajectories of ``buffer.buffer_size`` steps.
@@ -77,6 +78,8 @@ def imagine(
     :param termination_fn: termination of imagined transitions, or None for never
     :param reward_bound: imagined rewards are clipped to ``[-reward_bound, reward_bound]``
     :param real_step: the real timestep, named in errors
+    :param aleatoric: draw next states from the posterior predictive (True) or from the posterior of the latent
+        dynamics only, without observation noise (False)
     :return: statistics of the imagined batch
     """
     n_trajectories, horizon = buffer.n_envs, buffer.buffer_size
@@ -105,7 +108,9 @@ def imagine(
                 model_actions = action_low + 0.5 * (actions + 1.0) * (action_high - action_low)
             elif action_low is not None:
                 model_actions = actions.clamp(action_low, action_high)
-            next_obs, information_gain = dynamics.step(obs.to(dynamics.device), model_actions.to(dynamics.device))
+            next_obs, information_gain = dynamics.step(
+                obs.to(dynamics.device), model_actions.to(dynamics.device), aleatoric=aleatoric
+            )
             next_obs, information_gain = next_obs.to(device, th.float32), information_gain.to(device, th.float32)
             if not (bool(th.isfinite(next_obs).all()) and bool(th.isfinite(information_gain).all())):
                 raise NonFiniteImaginationError(

@@ -154,14 +154,22 @@ class DynamicsModel(nn.Module, ABC):
         return gaussian_information_gain(prediction.epistemic_var, prediction.aleatoric_var)
 
     @th.no_grad()
-    def step(self, obs: th.Tensor, actions: th.Tensor, generator: th.Generator | None = None) -> tuple[th.Tensor, th.Tensor]:
+    def step(
+        self, obs: th.Tensor, actions: th.Tensor, generator: th.Generator | None = None, aleatoric: bool = True
+    ) -> tuple[th.Tensor, th.Tensor]:
         """
-        One imagined step: a posterior-predictive draw of ``s'`` and the EIG of ``(s, a)``, from a single
-        prediction (the planning loop's hot path).
+        One imagined step: a draw of ``s'`` and the EIG of ``(s, a)``, from a single prediction (the planning
+        loop's hot path).
 
+        :param obs: ``(batch, obs_dim)``
+        :param actions: actions as in ``predict``
+        :param generator: torch generator for reproducible draws
+        :param aleatoric: draw from the posterior predictive (True) or from the posterior of the latent
+            dynamics function only, without observation noise (False)
         :return: ``(next_obs (batch, obs_dim), information_gain (batch,))``
         """
         prediction = self.predict(obs, actions)
         noise = th.randn(prediction.mean.shape, generator=generator, dtype=self.dtype, device=self.device)
-        next_obs = prediction.mean + (prediction.epistemic_var + prediction.aleatoric_var).sqrt() * noise
+        variance = prediction.epistemic_var + prediction.aleatoric_var if aleatoric else prediction.epistemic_var
+        next_obs = prediction.mean + variance.sqrt() * noise
         return next_obs, gaussian_information_gain(prediction.epistemic_var, prediction.aleatoric_var)

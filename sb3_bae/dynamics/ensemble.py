@@ -170,7 +170,9 @@ class EnsembleDynamics(DynamicsModel):
         return jensen_renyi_divergence(*self.predict_members(obs, actions))
 
     @th.no_grad()
-    def step(self, obs: th.Tensor, actions: th.Tensor, generator: th.Generator | None = None) -> tuple[th.Tensor, th.Tensor]:
+    def step(
+        self, obs: th.Tensor, actions: th.Tensor, generator: th.Generator | None = None, aleatoric: bool = True
+    ) -> tuple[th.Tensor, th.Tensor]:
         """
         One imagined step from a single forward pass: a draw from the mixture (a uniformly chosen member per
         row, then its Gaussian) and the Jensen-Renyi divergence of ``(s, a)``.
@@ -178,6 +180,7 @@ class EnsembleDynamics(DynamicsModel):
         :param obs: ``(batch, obs_dim)``
         :param actions: actions as in ``predict``
         :param generator: torch generator for reproducible draws
+        :param aleatoric: sample the chosen member's Gaussian (True) or take its mean (False)
         :return: ``(next_obs (batch, obs_dim), information_gain (batch,))``
         """
         means, variances = self.predict_members(obs, actions)
@@ -185,5 +188,7 @@ class EnsembleDynamics(DynamicsModel):
         member = th.randint(self.n_members, (batch,), generator=generator, device=self.device)
         rows = th.arange(batch, device=self.device)
         noise = th.randn(means.shape[1:], generator=generator, dtype=self.dtype, device=self.device)
-        next_obs = means[member, rows] + variances[member, rows].sqrt() * noise
+        next_obs = means[member, rows]
+        if aleatoric:
+            next_obs = next_obs + variances[member, rows].sqrt() * noise
         return next_obs, jensen_renyi_divergence(means, variances)
