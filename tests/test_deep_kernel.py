@@ -67,11 +67,12 @@ def test_training_is_end_to_end(gap_data, line_spaces) -> None:
     model = DeepKernelDynamics(*line_spaces, learning_rate=0.03)
     dataset = gap_dataset(model, gap_data)
     model.fit(dataset, 0)
-    first_layer = model.feature_extractor.first.parametrizations.weight.original.detach().clone()
+    first = model.feature_extractor.spectral_layers()[0]
+    first_layer = first.parametrizations.weight.original.detach().clone()
     z = model.head.inducing_points.detach().clone()
     loss_before = model.fit(dataset, 0)
     loss_after = model.fit(dataset, 200)
-    assert not th.equal(model.feature_extractor.first.parametrizations.weight.original, first_layer)
+    assert not th.equal(first.parametrizations.weight.original, first_layer)
     assert not th.equal(model.head.inducing_points, z)
     assert model.fit(dataset, 0) < loss_before and loss_after < loss_before
 
@@ -122,3 +123,16 @@ def test_make_dynamics_and_state_dict_round_trip(action_space: spaces.Space) -> 
     query_obs, query_actions = th.as_tensor(obs[:7], dtype=th.float32), th.as_tensor(actions[:7])
     for a, b in zip(model.predict(query_obs, query_actions), fresh.predict(query_obs, query_actions), strict=True):
         assert th.equal(a, b)
+
+
+def test_state_features_keep_the_action_out_of_the_network(line_spaces) -> None:
+    joint = DeepKernelDynamics(*line_spaces, state_features=False)
+    split = DeepKernelDynamics(*line_spaces, state_features=True)
+    assert joint.feature_extractor.first.in_features == joint.input_dim
+    assert split.feature_extractor.net.first.in_features == split.obs_dim
+    inputs = th.randn(5, split.input_dim)
+    with th.no_grad():
+        features = split.feature_extractor(inputs)
+    assert features.shape == (5, split.feature_extractor.net.feature_dim + split.action_encoder.dim)
+    # the GP input ends with the (normalised) action columns, untouched by the network
+    th.testing.assert_close(features[:, -split.action_encoder.dim :], inputs[:, split.obs_dim :])

@@ -20,6 +20,7 @@ __all__ = [
     "DeepKernelDynamics",
     "ResidualFeatureExtractor",
     "SpectralNormLimit",
+    "StateFeaturesWithAction",
     "initial_lengthscale",
     "spectral_norm_limit",
 ]
@@ -147,6 +148,35 @@ class ResidualFeatureExtractor(nn.Module):
         return hidden
 
 
+class StateFeaturesWithAction(nn.Module):
+    """
+    Deep-kernel inputs ``[f_h(s), enc(a)]``: the network maps the state only and the action joins the GP input
+    (the paper's ``f_h : S -> H`` and ``f_s : H x A -> S``), so the GP's ARD lengthscales keep actions apart
+    however the network has bent the state space.
+
+    :param obs_dim: number of state features at the start of each input row
+    :param action_dim: number of encoded action features after them
+    :param extractor: the feature network for the states
+    """
+
+    def __init__(self, obs_dim: int, action_dim: int, extractor: ResidualFeatureExtractor) -> None:
+        super().__init__()
+        self.obs_dim = obs_dim
+        self.net = extractor
+        self.feature_dim = extractor.feature_dim + action_dim
+
+    def spectral_layers(self) -> list[nn.Linear]:
+        """Every spectrally normalised linear layer of the network."""
+        return self.net.spectral_layers()
+
+    def forward(self, inputs: th.Tensor) -> th.Tensor:
+        """
+        :param inputs: normalised ``(batch, obs_dim + action_dim)``
+        :return: ``(batch, feature_dim)``
+        """
+        return th.cat([self.net(inputs[:, : self.obs_dim]), inputs[:, self.obs_dim :]], dim=-1)
+
+
 @th.no_grad()
 def initial_lengthscale(features: th.Tensor, ratio: float = 0.5, max_points: int = 1000) -> th.Tensor:
     """
@@ -168,8 +198,10 @@ def initial_lengthscale(features: th.Tensor, ratio: float = 0.5, max_points: int
 
 class DeepKernelDynamics(DynamicsModel):
     """
-    SV-DKL dynamics model: ``ResidualFeatureExtractor`` features of ``[s, enc(a)]`` feeding a
-    ``VariationalGPHead`` (one GP per output dimension), trained end to end on the minibatch ELBO of eq. (4).
+    SV-DKL dynamics model: ``ResidualFeatureExtractor`` features feeding a ``VariationalGPHead`` (one GP per
+    output dimension), trained end to end on the minibatch ELBO of eq. (4). By default the network sees the
+    state only and the encoded action is appended to its features (``state_features=True``, the paper's
+    ``f_h : S -> H``, ``f_s : H x A -> S``); with ``state_features=False`` it maps ``[s, enc(a)]`` jointly.
 
     At the first ``fit`` the inducing points are k-means centres of the (untrained) features and every
     lengthscale is the mean pairwise feature distance; later fits warm-start. Prediction runs the network in
@@ -193,6 +225,9 @@ class DeepKernelDynamics(DynamicsModel):
     :param noise: initial noise variance (normalised target units)
     :param min_noise: floor added to the noise variance
     :param jitter: constant added to the diagonal of ``K_zz``
+    :param state_features: the network maps states only and actions join its features (True), or it maps
+        state-action inputs (False). Measured on Unichain: with joint features the GP often predicted the
+        "right" action to move left in unvisited states, which held imagined trajectories back
     """
 
     def __init__(
@@ -215,6 +250,7 @@ class DeepKernelDynamics(DynamicsModel):
         noise: float = 0.1,
         min_noise: float = 1e-6,
         jitter: float = 1e-6,
+        state_features: bool = True,
     ) -> None:
         super().__init__(observation_space, action_space, learning_rate)
         if batch_size < 1:
@@ -226,8 +262,13 @@ class DeepKernelDynamics(DynamicsModel):
         self.batch_size = batch_size
         self.beta = beta
         self.lengthscale_ratio = lengthscale_ratio
-        self.feature_extractor = ResidualFeatureExtractor(
-            self.input_dim, hidden_sizes, spectral_coefficient, n_power_iterations, dropout, activation_fn
+        self.state_features = state_features
+        network_input_dim = self.obs_dim if state_features else self.input_dim
+        network = ResidualFeatureExtractor(
+            network_input_dim, hidden_sizes, spectral_coefficient, n_power_iterations, dropout, activation_fn
+        )
+        self.feature_extractor: nn.Module = (
+            StateFeaturesWithAction(self.obs_dim, self.action_encoder.dim, network) if state_features else network
         )
         self.head = VariationalGPHead(
             self.feature_extractor.feature_dim,
