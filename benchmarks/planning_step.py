@@ -21,7 +21,14 @@ from sb3_bae import BAEPPO
 
 def time_ppo_train(env_id: str, batch: int, n_epochs: int, batch_size: int, repeats: int) -> float:
     """Median seconds of ``PPO.train()`` on a full rollout buffer of ``batch`` real transitions."""
-    ppo = PPO("MlpPolicy", make_vec_env(env_id, n_envs=1, seed=0), n_steps=batch, n_epochs=n_epochs, batch_size=batch_size, device="cpu")
+    ppo = PPO(
+        "MlpPolicy",
+        make_vec_env(env_id, n_envs=1, seed=0),
+        n_steps=batch,
+        n_epochs=n_epochs,
+        batch_size=batch_size,
+        device="cpu",
+    )
     ppo.learn(batch)  # fills the buffer once (and trains once: warm-up)
     times = []
     for _ in range(repeats):
