@@ -280,9 +280,7 @@ class DeepKernelDynamics(DynamicsModel):
             min_noise=min_noise,
             jitter=jitter,
         )
-        self._build_optimizer()
-        # Eval mode except inside ``fit``: predictions are deterministic from construction on.
-        self.eval()
+        self._build_optimizer()  # also switches to eval mode: deterministic predictions until ``fit``
 
     @th.no_grad()
     def _initialize(self, inputs: th.Tensor) -> None:

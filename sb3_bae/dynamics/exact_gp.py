@@ -104,9 +104,7 @@ class ExactGPDynamics(DynamicsModel):
         self.register_buffer("train_inputs", th.zeros(0, self.input_dim))
         self.register_buffer("train_targets", th.zeros(0, self.obs_dim))
         self._cache: tuple[th.Tensor, th.Tensor] | None = None
-        self._build_optimizer()
-        # Eval mode except inside ``fit``: predictions are deterministic from construction on.
-        self.eval()
+        self._build_optimizer()  # also switches to eval mode: deterministic predictions until ``fit``
 
     @property
     def noise(self) -> th.Tensor:

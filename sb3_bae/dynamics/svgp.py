@@ -326,9 +326,7 @@ class SVGPDynamics(DynamicsModel):
             min_noise=min_noise,
             jitter=jitter,
         )
-        self._build_optimizer()
-        # Eval mode except inside ``fit``: predictions are deterministic from construction on.
-        self.eval()
+        self._build_optimizer()  # also switches to eval mode: deterministic predictions until ``fit``
 
     def _fit_normalized(self, inputs: th.Tensor, targets: th.Tensor, n_steps: int) -> float:
         if not bool(self.head.initialized):
