@@ -246,3 +246,27 @@ def test_make_dynamics_and_state_dict_round_trip(action_space: spaces.Space) -> 
     query_obs, query_actions = th.as_tensor(obs[:7], dtype=th.float32), th.as_tensor(actions[:7])
     for a, b in zip(model.predict(query_obs, query_actions), fresh.predict(query_obs, query_actions), strict=True):
         assert th.equal(a, b)
+
+
+@pytest.mark.parametrize("name", ["svgp", "deep_kernel", "exact_gp", "ensemble"])
+def test_frozen_block_predicts_as_outside_and_caches_only_inside(name: str, gap_data, line_spaces, monkeypatch) -> None:
+    model = make_dynamics(name, *line_spaces)
+    model.fit(gap_dataset(model, gap_data), n_steps=20)
+    obs, actions = query_line(np.linspace(-4.0, 4.0, 17))
+    outside = model.predict(obs, actions)
+
+    import sb3_bae.dynamics.svgp as svgp_module
+
+    calls = []
+    original = svgp_module.cholesky_with_jitter
+    monkeypatch.setattr(svgp_module, "cholesky_with_jitter", lambda matrix: calls.append(1) or original(matrix))
+    with model.frozen():
+        inside = [model.predict(obs, actions) for _ in range(3)]
+    for prediction in inside:
+        for a, b in zip(prediction, outside, strict=True):
+            th.testing.assert_close(a, b)
+    if name in ("svgp", "deep_kernel"):
+        assert len(calls) == 1  # one factorisation for the whole block
+        assert model.head._cached_factor is None  # and nothing kept after it
+        model.predict(obs, actions)
+        assert len(calls) == 2

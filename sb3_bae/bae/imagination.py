@@ -99,7 +99,7 @@ def imagine(
     episode_starts = np.ones(n_trajectories, dtype=np.float32)
     eig_sum, eig_max, reward_sum = 0.0, 0.0, th.zeros(n_trajectories, device=device)
     terminated = th.zeros(n_trajectories, dtype=th.bool, device=device)
-    with th.no_grad():
+    with th.no_grad(), dynamics.frozen():
         for step in range(horizon):
             actions, values, log_probs = policy(obs)
             model_actions = actions

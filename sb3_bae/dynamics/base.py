@@ -1,6 +1,8 @@
 """The interface every Bayesian dynamics model implements, and the prediction type it returns."""
 
 from abc import ABC, abstractmethod
+from collections.abc import Iterator
+from contextlib import AbstractContextManager, ExitStack, contextmanager
 from typing import NamedTuple
 
 import torch as th
@@ -117,6 +119,22 @@ class DynamicsModel(nn.Module, ABC):
         scale = self.target_normalizer.std.pow(2)
         next_mean = obs + self.target_normalizer.inverse(mean)
         return Prediction(next_mean, epistemic_var * scale, aleatoric_var * scale)
+
+    def _frozen_contexts(self) -> list[AbstractContextManager]:
+        """Context managers that cache parameter-only computations (factorisations, parametrised weights)."""
+        return []
+
+    @contextmanager
+    def frozen(self) -> Iterator[None]:
+        """
+        A block of predictions with fixed parameters (the imagination loop): computations that depend on the
+        parameters only, such as the Cholesky factor of the inducing covariance or spectrally normalised
+        weights, run once for the whole block instead of at every call. Do not ``fit`` inside it.
+        """
+        with th.no_grad(), ExitStack() as stack:
+            for context in self._frozen_contexts():
+                stack.enter_context(context)
+            yield
 
     @th.no_grad()
     def predict(self, obs: th.Tensor, actions: th.Tensor) -> Prediction:

@@ -7,6 +7,7 @@ variational GP head of ``svgp.py`` on its features, and the initialisation from 
 
 import itertools
 from collections.abc import Sequence
+from contextlib import AbstractContextManager
 
 import torch as th
 from gymnasium import spaces
@@ -298,6 +299,10 @@ class DeepKernelDynamics(DynamicsModel):
         return fit_variational_head(
             self.head, self.feature_extractor, self.optimizer, inputs, targets, n_steps, self.batch_size, self.beta
         )
+
+    def _frozen_contexts(self) -> list[AbstractContextManager]:
+        # The spectrally normalised weights are computed once per block as well (torch's parametrisation cache).
+        return [self.head.cached_factor(), parametrize.cached()]
 
     def _predict_normalized(self, inputs: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         mean, variance = self.head(self.feature_extractor(inputs))

@@ -5,7 +5,8 @@ The variational GP with its Gaussian likelihood is a head, ``VariationalGPHead``
 """
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import AbstractContextManager, contextmanager
 
 import torch as th
 from gymnasium import spaces
@@ -112,6 +113,8 @@ class VariationalGPHead(nn.Module):
         raw_scale.diagonal(dim1=-2, dim2=-1).fill_(float(inverse_softplus(1.0)))
         self.raw_variational_scale = nn.Parameter(raw_scale)
         self.register_buffer("initialized", th.tensor(False))
+        self._caching = False
+        self._cached_factor: th.Tensor | None = None
 
     @property
     def noise(self) -> th.Tensor:
@@ -167,12 +170,31 @@ class VariationalGPHead(nn.Module):
         self.inducing_points.copy_(centres.expand_as(self.inducing_points))
         self.initialized.fill_(True)
 
-    def _projection(self, inputs: th.Tensor) -> th.Tensor:
-        """``a = L^{-1} k(Z, x)`` for every output, ``(n_outputs, n_inducing, batch)``."""
+    @contextmanager
+    def cached_factor(self) -> Iterator[None]:
+        """
+        Inside the block ``L = chol(K_zz)`` is computed once and reused by every forward pass, for inference
+        loops (imagination) in which the parameters do not change. Use it under ``torch.no_grad()``.
+        """
+        self._caching = True
+        try:
+            yield
+        finally:
+            self._caching, self._cached_factor = False, None
+
+    def _inducing_factor(self) -> th.Tensor:
+        if self._cached_factor is not None:
+            return self._cached_factor
         z = self.inducing_points
         eye = th.eye(self.n_inducing, dtype=z.dtype, device=z.device)
         factor = cholesky_with_jitter(self.kernel(z, z) + self.jitter * eye)
-        return th.linalg.solve_triangular(factor, self.kernel(z, inputs), upper=False)
+        if self._caching:
+            self._cached_factor = factor
+        return factor
+
+    def _projection(self, inputs: th.Tensor) -> th.Tensor:
+        """``a = L^{-1} k(Z, x)`` for every output, ``(n_outputs, n_inducing, batch)``."""
+        return th.linalg.solve_triangular(self._inducing_factor(), self.kernel(self.inducing_points, inputs), upper=False)
 
     def forward(self, inputs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """
@@ -335,6 +357,9 @@ class SVGPDynamics(DynamicsModel):
         return fit_variational_head(
             self.head, nn.Identity(), self.optimizer, inputs, targets, n_steps, self.batch_size, self.beta
         )
+
+    def _frozen_contexts(self) -> list[AbstractContextManager]:
+        return [self.head.cached_factor()]
 
     def _predict_normalized(self, inputs: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         mean, variance = self.head(inputs)
