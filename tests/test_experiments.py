@@ -1,9 +1,7 @@
-import json
-
 import numpy as np
 import pytest
 
-from sb3_bae.experiments import METHODS, RunResult, run_many, run_single, summarize
+from sb3_bae.experiments import METHODS, RunResult, run_single, summarize
 from sb3_bae.experiments.exploration import get_runner, load_results, main, train_random
 
 
@@ -82,37 +80,16 @@ def test_summarize_numbers():
     assert b["mean final coverage (90% MC s.e.)"] == "0.500 +- 0.000"
 
 
-def test_run_many_resume(tmp_path):
-    out = tmp_path / "results" / "runs.jsonl"
-    first = run_many(["random"], ["sb3_bae/Unichain-v0"], [0, 1], out=out, total_timesteps=12, verbose=0)
-    lines = out.read_text().splitlines()
-    assert len(lines) == 2 and [r.seed for r in first] == [0, 1]
-    # A rerun with one more seed runs only that seed and returns all three
-    second = run_many(["random"], ["sb3_bae/Unichain-v0"], [0, 1, 2], out=out, total_timesteps=12, verbose=0)
-    assert out.read_text().splitlines()[:2] == lines and len(out.read_text().splitlines()) == 3
-    assert [r.seed for r in second] == [0, 1, 2] and second[0].coverage == first[0].coverage
-    # Other settings are other runs, not finished ones
-    run_many(["random"], ["sb3_bae/Unichain-v0"], [0], out=out, total_timesteps=13, verbose=0)
-    assert len(load_results(out)) == 4
-    # A truncated last line (an interrupted write) is skipped and its run redone
-    out.write_text(out.read_text() + lines[0][:40])
-    assert len(load_results(out)) == 4
-    run_many(["random"], ["sb3_bae/Unichain-v0"], [3], out=out, total_timesteps=12, verbose=0)
-    assert [r.seed for r in load_results(out)] == [0, 1, 2, 0, 3]
-    record = json.loads(lines[0])
-    assert record["method"] == "random" and len(record["coverage"]) == 12
-
-
 def test_cli(tmp_path, capsys):
-    out = tmp_path / "cli.jsonl"
-    main(["--methods", "random", "--envs", "sb3_bae/Unichain100-v0", "--seeds", "2", "--timesteps", "20", "--out", str(out)])
+    out = tmp_path / "cli"
+    argv = ["--methods", "random", "--envs", "sb3_bae/Unichain100-v0", "--seeds", "2", "--timesteps", "20", "--out", str(out)]
+    main([*argv, "--n-jobs", "2"])
     printed = capsys.readouterr().out
     assert "| sb3_bae/Unichain100-v0 | random | 2 | 0/2 |" in printed
-    assert len(load_results(out)) == 2
-
-
-@pytest.mark.slow
-def test_process_pool_matches_sequential(tmp_path):
-    pooled = run_many(["random"], ["sb3_bae/Unichain-v0"], [0, 1], out=tmp_path / "p.jsonl", total_timesteps=20, n_jobs=2)
-    sequential = run_many(["random"], ["sb3_bae/Unichain-v0"], [0, 1], total_timesteps=20)
-    assert [r.coverage for r in pooled] == [r.coverage for r in sequential]
+    first = load_results(out / "runs.jsonl")
+    assert [r.seed for r in first] in ([0, 1], [1, 0]) and all(len(r.coverage) == 20 for r in first)
+    # A rerun with a third seed runs only that one; the finished runs are read back unchanged
+    main([*argv[:5], "3", *argv[6:]])
+    again = {r.seed: r for r in load_results(out / "runs.jsonl")}
+    assert sorted(again) == [0, 1, 2] and len(load_results(out / "runs.jsonl")) == 3
+    assert again[0].coverage == next(r for r in first if r.seed == 0).coverage

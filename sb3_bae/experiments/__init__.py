@@ -7,7 +7,7 @@ Names are imported lazily, so that running a submodule with ``python -m`` does n
 import importlib
 from typing import Any
 
-__all__ = ["METHODS", "RunResult", "run_many", "run_single", "summarize"]
+__all__ = ["METHODS", "RunResult", "run_single", "summarize"]
 
 
 def __getattr__(name: str) -> Any:

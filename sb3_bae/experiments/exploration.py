@@ -6,9 +6,12 @@ total_timesteps, callback, env_kwargs, **method_kwargs) -> dict`` that builds th
 ``model.learn(total_timesteps, callback=callback)`` and returns extra per-run information (timings, ...).
 ``METHODS`` maps method names to ``"module:function"`` paths, imported only when a method is run.
 
-Command line (one JSON line per run is appended to ``--out``; a rerun skips the runs already there)::
+Command line: runs the grid through ``sb3_bae.experiments.suite`` (a folder ``--out`` with one JSON line per
+finished run in ``runs.jsonl``, per-step curves and plots; a rerun skips the finished runs) and prints the
+summary table with the seconds per run split into fit / imagine / update::
 
-    python -m sb3_bae.experiments.exploration --methods random --envs sb3_bae/Unichain-v0 --seeds 20 --n-jobs 2
+    python -m sb3_bae.experiments.exploration --methods random --envs sb3_bae/Unichain-v0 --seeds 20 --n-jobs 2 \
+        --stop-at-goal --out results/unichain
 """
 
 import argparse
@@ -19,10 +22,7 @@ import math
 import os
 import sys
 import time
-import traceback
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
@@ -34,7 +34,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from sb3_bae.common.random_agent import RandomAgent
 from sb3_bae.metrics import CoverageCallback, make_coverage_tracker
 
-__all__ = ["METHODS", "RunResult", "get_runner", "load_results", "main", "run_many", "run_single", "summarize", "train_random"]
+__all__ = ["METHODS", "RunResult", "get_runner", "load_results", "main", "run_single", "summarize", "train_random"]
 
 METHODS: dict[str, str] = {
     "random": "sb3_bae.experiments.exploration:train_random",
@@ -331,105 +331,6 @@ def load_results(path: str | os.PathLike) -> list[RunResult]:
     return results
 
 
-def _append_line(path: Path, line: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "ab+") as file:
-        # After an interrupted write the file may end mid-line: start a fresh line
-        file.seek(0, os.SEEK_END)
-        if file.tell() > 0:
-            file.seek(-1, os.SEEK_END)
-            if file.read(1) != b"\n":
-                file.write(b"\n")
-        file.write(line.encode() + b"\n")
-
-
-def _init_worker() -> None:
-    # One torch thread per process: the pool's processes share the machine's cores
-    os.environ["OMP_NUM_THREADS"] = "1"
-    import torch as th
-
-    th.set_num_threads(1)
-
-
-def _run_job(job: tuple[str, str, int, int, dict[str, Any], dict[str, Any], bool]) -> RunResult:
-    method, env_id, seed, total_timesteps, env_kwargs, method_kwargs, stop_at_goal = job
-    return run_single(method, env_id, seed, total_timesteps, env_kwargs, stop_at_goal, **method_kwargs)
-
-
-def run_many(
-    methods: Sequence[str],
-    env_ids: Sequence[str],
-    seeds: Sequence[int],
-    out: str | os.PathLike | None = None,
-    total_timesteps: int | None = None,
-    n_jobs: int = 1,
-    env_kwargs: dict[str, Any] | None = None,
-    method_kwargs: dict[str, Any] | None = None,
-    stop_at_goal: bool = False,
-    verbose: int = 1,
-) -> list[RunResult]:
-    """
-    Run every (method, env, seed), appending each finished run to ``out`` as one JSON line; runs already in
-    ``out`` with the same configuration are skipped (resume).
-
-    :param methods: method names
-    :param env_ids: env ids
-    :param seeds: seeds
-    :param out: JSON-lines file, ``None`` for no file (and no resume)
-    :param total_timesteps: real steps per run, ``None`` for each env's T
-    :param n_jobs: parallel processes (each with one torch thread); 1 runs in this process
-    :param env_kwargs: ``gym.make`` keyword arguments for every env
-    :param method_kwargs: runner keyword arguments for every method
-    :param stop_at_goal: end every run at its first step that reaches the goal
-    :param verbose: 1 prints one line per finished run
-    :return: the results of the requested runs (loaded and new), in request order
-    """
-    for method in methods:
-        get_runner(method)  # fail fast on an unknown or unavailable method
-    env_kwargs, method_kwargs = dict(env_kwargs or {}), dict(method_kwargs or {})
-    jobs = []
-    for method in methods:
-        for env_id in env_ids:
-            steps = total_timesteps if total_timesteps is not None else default_timesteps(env_id, env_kwargs)
-            jobs.extend((method, env_id, int(seed), steps, env_kwargs, method_kwargs, stop_at_goal) for seed in seeds)
-    done = {result.key: result for result in load_results(out)} if out is not None else {}
-    todo = [job for job in jobs if run_key(*job) not in done]
-    if verbose and len(todo) < len(jobs):
-        print(f"Resuming: {len(jobs) - len(todo)} of {len(jobs)} runs already in {out}")
-
-    def finish(result: RunResult) -> None:
-        done[result.key] = result
-        if out is not None:
-            _append_line(Path(out), result.to_json())
-        if verbose:
-            goal = f"goal at step {result.steps_to_goal}" if result.solved else "goal not reached"
-            print(
-                f"{result.method} {result.env_id} seed {result.seed}: final coverage {result.final_coverage:.3f}, "
-                f"{goal}, {result.wall_seconds:.1f} s"
-            )
-
-    failures = 0
-    if n_jobs <= 1:
-        for job in todo:
-            try:
-                finish(_run_job(job))
-            except Exception:
-                failures += 1
-                print(f"Run {job[:3]} failed:\n{traceback.format_exc()}", file=sys.stderr)
-    else:
-        with ProcessPoolExecutor(max_workers=n_jobs, mp_context=get_context("spawn"), initializer=_init_worker) as pool:
-            futures = {pool.submit(_run_job, job): job for job in todo}
-            for future in as_completed(futures):
-                try:
-                    finish(future.result())
-                except Exception:
-                    failures += 1
-                    print(f"Run {futures[future][:3]} failed:\n{traceback.format_exc()}", file=sys.stderr)
-    if failures:
-        raise RuntimeError(f"{failures} run(s) failed; the others are saved, rerun to retry")
-    return [done[run_key(*job)] for job in jobs]
-
-
 def main(argv: Sequence[str] | None = None) -> None:
     """
     Command-line entry point (see the module docstring).
@@ -442,15 +343,23 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--seeds", type=int, default=20, help="number of seeds: runs use seeds first..first+N-1")
     parser.add_argument("--first-seed", type=int, default=0, help="the first seed")
     parser.add_argument("--n-jobs", type=int, default=1, help="parallel processes (one torch thread each)")
-    parser.add_argument("--out", default="results/exploration.jsonl", help="JSON-lines results file (appended)")
+    parser.add_argument("--out", default="results/exploration", help="suite folder: runs.jsonl, curves, plots (resumed)")
     parser.add_argument("--timesteps", type=int, default=None, help="real steps per run (default: the env's T)")
     parser.add_argument("--env-kwargs", type=json.loads, default={}, help="gym.make kwargs as JSON")
-    parser.add_argument("--method-kwargs", type=json.loads, default={}, help="runner kwargs as JSON")
+    parser.add_argument(
+        "--method-kwargs",
+        type=json.loads,
+        default={},
+        help='runner kwargs per method as JSON, keys may be patterns: \'{"bae_*": {"horizon": 20}}\'',
+    )
     parser.add_argument("--stop-at-goal", action="store_true", help="end each run at its first step that reaches the goal")
     args = parser.parse_args(argv)
     if args.seeds < 1:
         parser.error("--seeds must be positive")
-    results = run_many(
+    # The suite runs the grid (process pool, resume, curves, plots); this command adds the timing table.
+    from sb3_bae.experiments.suite import run_suite
+
+    results = run_suite(
         args.methods,
         args.envs,
         range(args.first_seed, args.first_seed + args.seeds),
@@ -460,6 +369,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         env_kwargs=args.env_kwargs,
         method_kwargs=args.method_kwargs,
         stop_at_goal=args.stop_at_goal,
+        tensorboard_log=None,
     )
     print(summarize(results))
 
