@@ -337,32 +337,18 @@ def main(argv: Sequence[str] | None = None) -> None:
 
     :param argv: arguments, ``None`` for ``sys.argv``
     """
+    # The suite runs the grid (process pool, resume, curves, plots); this command adds the timing table.
+    from sb3_bae.experiments.suite import add_grid_arguments, grid_seeds, run_suite
+
     parser = argparse.ArgumentParser(description="Run exploration experiments and print the summary table.")
-    parser.add_argument("--methods", nargs="+", required=True, choices=sorted(METHODS), help="methods to run")
-    parser.add_argument("--envs", nargs="+", required=True, help="env ids (e.g. sb3_bae/Unichain-v0)")
-    parser.add_argument("--seeds", type=int, default=20, help="number of seeds: runs use seeds first..first+N-1")
-    parser.add_argument("--first-seed", type=int, default=0, help="the first seed")
-    parser.add_argument("--n-jobs", type=int, default=1, help="parallel processes (one torch thread each)")
+    add_grid_arguments(parser)
     parser.add_argument("--out", default="results/exploration", help="suite folder: runs.jsonl, curves, plots (resumed)")
-    parser.add_argument("--timesteps", type=int, default=None, help="real steps per run (default: the env's T)")
-    parser.add_argument("--env-kwargs", type=json.loads, default={}, help="gym.make kwargs as JSON")
-    parser.add_argument(
-        "--method-kwargs",
-        type=json.loads,
-        default={},
-        help='runner kwargs per method as JSON, keys may be patterns: \'{"bae_*": {"horizon": 20}}\'',
-    )
     parser.add_argument("--stop-at-goal", action="store_true", help="end each run at its first step that reaches the goal")
     args = parser.parse_args(argv)
-    if args.seeds < 1:
-        parser.error("--seeds must be positive")
-    # The suite runs the grid (process pool, resume, curves, plots); this command adds the timing table.
-    from sb3_bae.experiments.suite import run_suite
-
     results = run_suite(
         args.methods,
         args.envs,
-        range(args.first_seed, args.first_seed + args.seeds),
+        grid_seeds(parser, args),
         out=args.out,
         total_timesteps=args.timesteps,
         n_jobs=args.n_jobs,

@@ -57,7 +57,9 @@ __all__ = [
     "BACKENDS",
     "CURVE_COLUMNS",
     "Job",
+    "add_grid_arguments",
     "curve_path",
+    "grid_seeds",
     "kwargs_for_method",
     "main",
     "plan_jobs",
@@ -361,25 +363,18 @@ def run_suite(
     return finished
 
 
-def main(argv: Sequence[str] | None = None) -> None:
+def add_grid_arguments(parser: argparse.ArgumentParser) -> None:
     """
-    Command-line entry point (see the module docstring).
+    The grid arguments shared by the suite and the exploration command: methods, envs, seeds, parallel
+    processes, timesteps, env and method kwargs.
 
-    :param argv: arguments, ``None`` for ``sys.argv``
+    :param parser: the command's parser
     """
-    parser = argparse.ArgumentParser(description="Run an exploration suite (methods x envs x seeds) and aggregate it.")
     parser.add_argument("--methods", nargs="+", required=True, choices=sorted(METHODS), help="methods to run")
     parser.add_argument("--envs", nargs="+", required=True, help="env ids (e.g. sb3_bae/Unichain-v0)")
     parser.add_argument("--seeds", type=int, default=20, help="number of seeds: runs use seeds first..first+N-1")
     parser.add_argument("--first-seed", type=int, default=0, help="the first seed")
     parser.add_argument("--n-jobs", type=int, default=1, help="parallel processes of the local backend")
-    parser.add_argument(
-        "--backend", choices=BACKENDS, default="local", help="where the runs go (ray: pip install sb3-bae[cluster])"
-    )
-    parser.add_argument("--ray-address", default=None, help="Ray cluster address (e.g. auto)")
-    parser.add_argument("--out", required=True, help="suite folder (results, curves, default report and dashboards)")
-    parser.add_argument("--report-dir", default=None, help="folder of results.md and the plots (default: --out)")
-    parser.add_argument("--tensorboard-log", default="", help="TensorBoard root (default: <out>/runs; 'none' for none)")
     parser.add_argument("--timesteps", type=int, default=None, help="real steps per run (default: the env's T)")
     parser.add_argument("--env-kwargs", type=json.loads, default={}, help="gym.make kwargs of every env, as JSON")
     parser.add_argument(
@@ -388,15 +383,37 @@ def main(argv: Sequence[str] | None = None) -> None:
         default={},
         help='runner kwargs per method as JSON, keys may be patterns: \'{"bae_*": {"horizon": 20}}\'',
     )
+
+
+def grid_seeds(parser: argparse.ArgumentParser, args: argparse.Namespace) -> range:
+    """The seeds named by ``--first-seed`` and ``--seeds`` (a parser error unless ``--seeds`` is positive)."""
+    if args.seeds < 1:
+        parser.error("--seeds must be positive")
+    return range(args.first_seed, args.first_seed + args.seeds)
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """
+    Command-line entry point (see the module docstring).
+
+    :param argv: arguments, ``None`` for ``sys.argv``
+    """
+    parser = argparse.ArgumentParser(description="Run an exploration suite (methods x envs x seeds) and aggregate it.")
+    add_grid_arguments(parser)
+    parser.add_argument(
+        "--backend", choices=BACKENDS, default="local", help="where the runs go (ray: pip install sb3-bae[cluster])"
+    )
+    parser.add_argument("--ray-address", default=None, help="Ray cluster address (e.g. auto)")
+    parser.add_argument("--out", required=True, help="suite folder (results, curves, default report and dashboards)")
+    parser.add_argument("--report-dir", default=None, help="folder of results.md and the plots (default: --out)")
+    parser.add_argument("--tensorboard-log", default="", help="TensorBoard root (default: <out>/runs; 'none' for none)")
     parser.add_argument("--no-stop-at-goal", action="store_true", help="run on to T after reaching the goal")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
-    if args.seeds < 1:
-        parser.error("--seeds must be positive")
     results = run_suite(
         args.methods,
         args.envs,
-        range(args.first_seed, args.first_seed + args.seeds),
+        grid_seeds(parser, args),
         out=args.out,
         total_timesteps=args.timesteps,
         n_jobs=args.n_jobs,
