@@ -136,3 +136,40 @@ def test_state_features_keep_the_action_out_of_the_network(line_spaces) -> None:
     assert features.shape == (5, split.feature_extractor.net.feature_dim + split.action_encoder.dim)
     # the GP input ends with the (normalised) action columns, untouched by the network
     th.testing.assert_close(features[:, -split.action_encoder.dim :], inputs[:, split.obs_dim :])
+
+
+def test_outputscale_is_fixed_unless_learned(gap_data, line_spaces) -> None:
+    fixed = DeepKernelDynamics(*line_spaces, learning_rate=0.03, outputscale=1.0)
+    learned = DeepKernelDynamics(*line_spaces, learning_rate=0.03, outputscale=1.0, learn_outputscale=True)
+    assert fixed.optimizer is not None and learned.optimizer is not None
+    optimised = {id(p) for group in fixed.optimizer.param_groups for p in group["params"]}
+    assert id(fixed.head.kernel.raw_outputscale) not in optimised
+    for model in (fixed, learned):
+        model.fit(gap_dataset(model, gap_data), 100)
+    th.testing.assert_close(fixed.head.kernel.outputscale, th.ones(1))
+    assert not th.allclose(learned.head.kernel.outputscale, th.ones(1))
+
+
+def test_unvisited_chain_states_keep_more_information_gain_than_visited_ones() -> None:
+    # The noisy Unichain after 80 steps of a walk that stays left of state 26, fitted as BAEPPO fits
+    # (50 warm-started steps per transition). With a learned outputscale this seed's first output shrank
+    # to 0.02 and every state, visited or not, ended near the same information gain.
+    from sb3_bae.envs.unichain import UnichainEnv
+
+    rng = np.random.default_rng(2)
+    th.manual_seed(2)
+    env = UnichainEnv(noise_var=0.01)
+    obs, _ = env.reset(seed=2)
+    model = make_dynamics("deep_kernel", env.observation_space, env.action_space)
+    dataset = model.make_dataset()
+    for step in range(80):
+        action = rng.choice(3, p=[0.25, 0.25, 0.5]) if env.state < 25 else 0
+        next_obs, *_ = env.step(action)
+        dataset.add(obs, np.array(action), next_obs)
+        obs = next_obs
+        if step >= 10:
+            model.fit(dataset, 50)
+    right = th.full((10,), 2)
+    visited = model.information_gain(th.as_tensor(env.encode(np.arange(5, 15))), right)
+    unvisited = model.information_gain(th.as_tensor(env.encode(np.arange(36, 46))), right)
+    assert unvisited.min() > 3 * visited.max()

@@ -60,7 +60,9 @@ class DynamicsModel(nn.Module, ABC):
         self.optimizer: th.optim.Optimizer | None = None
 
     def _build_optimizer(self) -> None:
-        self.optimizer = th.optim.Adam(self.parameters(), lr=self.learning_rate)
+        # Parameters a subclass keeps fixed (``requires_grad=False``) stay out of the optimiser.
+        trainable = [parameter for parameter in self.parameters() if parameter.requires_grad]
+        self.optimizer = th.optim.Adam(trainable, lr=self.learning_rate)
         # A model predicts in eval mode (no dropout) from construction on; ``fit`` switches to train mode.
         self.eval()
 

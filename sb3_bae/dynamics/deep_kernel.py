@@ -229,6 +229,11 @@ class DeepKernelDynamics(DynamicsModel):
     :param state_features: the network maps states only and actions join its features (True), or it maps
         state-action inputs (False). Measured on Unichain: with joint features the GP often predicted the
         "right" action to move left in unvisited states, which held imagined trajectories back
+    :param learn_outputscale: train the GP's outputscale (prior variance of the latent dynamics) with the rest
+        (True), or keep it at ``outputscale`` (False). The targets are normalised to unit variance, so 1 is
+        the prior belief that the dynamics may explain all of their variance. Trained end to end with the
+        network, the outputscale of an output often shrank towards 0 on Unichain (to 0.02 after 80
+        transitions), which leaves unvisited states with the information gain of visited ones
     """
 
     def __init__(
@@ -252,6 +257,7 @@ class DeepKernelDynamics(DynamicsModel):
         min_noise: float = 1e-6,
         jitter: float = 1e-6,
         state_features: bool = True,
+        learn_outputscale: bool = False,
     ) -> None:
         super().__init__(observation_space, action_space, learning_rate)
         if batch_size < 1:
@@ -281,6 +287,7 @@ class DeepKernelDynamics(DynamicsModel):
             min_noise=min_noise,
             jitter=jitter,
         )
+        self.head.kernel.raw_outputscale.requires_grad_(learn_outputscale)
         self._build_optimizer()  # also switches to eval mode: deterministic predictions until ``fit``
 
     @th.no_grad()
