@@ -20,7 +20,7 @@ from sb3_bae import BAEPPO
 from sb3_bae.common.random_agent import RandomAgent
 from sb3_bae.envs import ENV_IDS
 from sb3_bae.experiments.exploration import METHODS
-from sb3_bae.experiments.methods_bae import DEFAULT_SETTINGS, PAPER_SETTINGS
+from sb3_bae.experiments.methods_bae import DEFAULT_SETTINGS, DYNAMICS_SETTINGS, PAPER_SETTINGS
 from sb3_bae.experiments.methods_reactive import ENTROPY_COEF, PPO_SETTINGS
 from sb3_bae.metrics import CoverageCallback
 from sb3_bae.train import with_default_conf_file
@@ -53,7 +53,7 @@ def test_bae_yaml_matches_paper_settings(algo):
         entry = config[env_id]
         for key in ("learning_starts", "n_imagined", "horizon"):
             assert entry[key] == paper[key], (env_id, key)
-        for key, value in DEFAULT_SETTINGS.items():
+        for key, value in {**DEFAULT_SETTINGS, **DYNAMICS_SETTINGS.get(BAE_FILES[algo], {})}.items():
             assert entry[key] == value
         assert entry["dynamics"] == BAE_FILES[algo]
         assert entry["n_timesteps"] == gym.spec(env_id).max_episode_steps  # T: one episode

@@ -14,6 +14,8 @@ import sb3_bae  # noqa: F401  (registers the environments)
 from sb3_bae.bae import BAEPPO
 
 __all__ = [
+    "DEFAULT_SETTINGS",
+    "DYNAMICS_SETTINGS",
     "PAPER_SETTINGS",
     "bae_settings",
     "train_bae",
@@ -41,9 +43,25 @@ DEFAULT_SETTINGS: dict[str, Any] = {
 }
 
 
-def bae_settings(env_id: str, **overrides: Any) -> dict[str, Any]:
-    """BAEPPO keyword arguments for ``env_id``: our defaults, the paper's K / J / warm-up, then ``overrides``."""
-    return {**DEFAULT_SETTINGS, **PAPER_SETTINGS.get(env_id, {}), **overrides}
+# Settings of ours for one dynamics model, over DEFAULT_SETTINGS.
+DYNAMICS_SETTINGS: dict[str, dict[str, Any]] = {
+    # Fewer model steps per real step: with 50 the deep kernel's network fits the noisy Unichain's
+    # observation noise and short-range bumps (README, "Results"; measured over 20 seeds).
+    "deep_kernel": {"model_train_steps": 20},
+}
+
+
+def bae_settings(env_id: str, dynamics: str | None = None, **overrides: Any) -> dict[str, Any]:
+    """
+    BAEPPO keyword arguments: our defaults, those of the dynamics model, the paper's K / J / warm-up for
+    ``env_id``, then ``overrides``.
+
+    :param env_id: a registered environment id
+    :param dynamics: dynamics model name (its ``DYNAMICS_SETTINGS`` apply), or None
+    :param overrides: BAEPPO keyword arguments that take precedence
+    """
+    per_model = DYNAMICS_SETTINGS.get(dynamics, {}) if dynamics is not None else {}
+    return {**DEFAULT_SETTINGS, **per_model, **PAPER_SETTINGS.get(env_id, {}), **overrides}
 
 
 def train_bae(
@@ -68,7 +86,9 @@ def train_bae(
     :return: ``{"time_fit": ..., "time_imagine": ..., "time_update": ...}`` in seconds
     """
     env = make_vec_env(env_id, n_envs=1, seed=seed, env_kwargs=env_kwargs or {})
-    model = BAEPPO("MlpPolicy", env, dynamics=dynamics, seed=seed, device="cpu", **bae_settings(env_id, **method_kwargs))
+    model = BAEPPO(
+        "MlpPolicy", env, dynamics=dynamics, seed=seed, device="cpu", **bae_settings(env_id, dynamics, **method_kwargs)
+    )
     model.learn(total_timesteps, callback=callback)
     return {f"time_{phase}": seconds for phase, seconds in model.timings.items()}
 

@@ -167,7 +167,9 @@ def profile_run(
     :return: the profiles
     """
     env = make_vec_env(env_id, n_envs=1, seed=seed)
-    model = BAEPPO("MlpPolicy", env, dynamics=dynamics, seed=seed, device="cpu", **bae_settings(env_id, **method_kwargs))
+    model = BAEPPO(
+        "MlpPolicy", env, dynamics=dynamics, seed=seed, device="cpu", **bae_settings(env_id, dynamics, **method_kwargs)
+    )
     callback = ChainProfileCallback(every, verbose, stride)
     model.learn(steps, callback=callback)
     return callback.profiles

@@ -99,7 +99,7 @@ def build_config(algo: str, env_id: str) -> dict[str, Any]:
         raise ValueError(f"{env_id} has no time limit T")
     config: dict[str, Any] = {"n_timesteps": int(n_timesteps)}
     if algo in _BAE_DYNAMICS:
-        config.update(policy="MlpPolicy", dynamics=_BAE_DYNAMICS[algo], **bae_settings(env_id))
+        config.update(policy="MlpPolicy", dynamics=_BAE_DYNAMICS[algo], **bae_settings(env_id, _BAE_DYNAMICS[algo]))
         # Logging only: BAEPPO dumps its logs (TensorBoard) every n_steps real steps; without real_update the
         # real rollout buffer (and its batch_size) is unused, so this changes nothing else
         config["n_steps"] = config["batch_size"] = BAE_LOG_EVERY

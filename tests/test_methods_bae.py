@@ -1,0 +1,15 @@
+"""bae_settings: our defaults, then the dynamics model's, then the paper's per-env values, then overrides."""
+
+from sb3_bae.experiments.methods_bae import DEFAULT_SETTINGS, DYNAMICS_SETTINGS, PAPER_SETTINGS, bae_settings
+
+
+def test_settings_are_layered_in_order() -> None:
+    env_id = "sb3_bae/Unichain-v0"
+    assert bae_settings(env_id) == {**DEFAULT_SETTINGS, **PAPER_SETTINGS[env_id]}
+    assert bae_settings(env_id, "svgp")["model_train_steps"] == DEFAULT_SETTINGS["model_train_steps"] == 50
+    deep_kernel = bae_settings(env_id, "deep_kernel")
+    assert deep_kernel["model_train_steps"] == DYNAMICS_SETTINGS["deep_kernel"]["model_train_steps"] == 20
+    assert deep_kernel["horizon"] == 200 and deep_kernel["learning_rate"] == DEFAULT_SETTINGS["learning_rate"]
+    assert bae_settings(env_id, "deep_kernel", model_train_steps=7, horizon=3)["model_train_steps"] == 7
+    assert bae_settings(env_id, "deep_kernel", horizon=3)["horizon"] == 3
+    assert bae_settings("not/registered-v0", "deep_kernel") == {**DEFAULT_SETTINGS, **DYNAMICS_SETTINGS["deep_kernel"]}
