@@ -45,9 +45,11 @@ DEFAULT_SETTINGS: dict[str, Any] = {
 
 # Settings of ours for one dynamics model, over DEFAULT_SETTINGS.
 DYNAMICS_SETTINGS: dict[str, dict[str, Any]] = {
-    # Fewer model steps per real step: with 50 the deep kernel's network fits the noisy Unichain's
-    # observation noise and short-range bumps (README, "Results"; measured over 20 seeds).
-    "deep_kernel": {"model_train_steps": 20},
+    # Measured on the noisy Unichain over 20 seeds (README, "Results"): fewer model steps per real step keep
+    # the network from fitting the observation noise (50 steps: 12/20 solved), and a wider box lets imagined
+    # trajectories reach past the frontier, whose information gain then outweighs that of the never-seen
+    # states past the left wall (margin 0.5: 16/20; 1.0: 19/20).
+    "deep_kernel": {"model_train_steps": 20, "imagined_obs_margin": 1.0},
 }
 
 
