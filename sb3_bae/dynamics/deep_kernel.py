@@ -222,7 +222,7 @@ class DeepKernelDynamics(DynamicsModel):
     :param batch_size: minibatch size of each gradient step
     :param beta: weight of the KL term of the ELBO
     :param lengthscale_ratio: initial lengthscale as a multiple of the mean pairwise feature distance
-    :param outputscale: initial outputscale (normalised target units)
+    :param outputscale: the GP's outputscale (normalised target units), its initial value if ``learn_outputscale``
     :param noise: initial noise variance (normalised target units)
     :param min_noise: floor added to the noise variance
     :param jitter: constant added to the diagonal of ``K_zz``
