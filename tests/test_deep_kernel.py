@@ -11,6 +11,7 @@ from scipy.spatial.distance import pdist
 
 from sb3_bae.dynamics import make_dynamics
 from sb3_bae.dynamics.deep_kernel import DeepKernelDynamics, ResidualFeatureExtractor, SpectralNormLimit, initial_lengthscale
+from sb3_bae.envs.unichain import UnichainEnv
 
 
 def test_spectral_norms_stay_below_the_coefficient_after_training(gap_data, line_spaces) -> None:
@@ -154,8 +155,6 @@ def test_unvisited_chain_states_keep_more_information_gain_than_visited_ones() -
     # The noisy Unichain after 80 steps of a walk that stays left of state 26, fitted as BAEPPO fits
     # (50 warm-started steps per transition). With a learned outputscale this seed's first output shrank
     # to 0.02 and every state, visited or not, ended near the same information gain.
-    from sb3_bae.envs.unichain import UnichainEnv
-
     rng = np.random.default_rng(2)
     th.manual_seed(2)
     env = UnichainEnv(noise_var=0.01)

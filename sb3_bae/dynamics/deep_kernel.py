@@ -232,8 +232,9 @@ class DeepKernelDynamics(DynamicsModel):
     :param learn_outputscale: train the GP's outputscale (prior variance of the latent dynamics) with the rest
         (True), or keep it at ``outputscale`` (False). The targets are normalised to unit variance, so 1 is
         the prior belief that the dynamics may explain all of their variance. Trained end to end with the
-        network, the outputscale of an output often shrank towards 0 on Unichain (to 0.02 after 80
-        transitions), which leaves unvisited states with the information gain of visited ones
+        network, the outputscale of one output shrank to 0.02 after 80 noisy-Unichain transitions (the
+        chain test in ``tests/test_deep_kernel.py``), which left unvisited states with the information gain
+        of visited ones
     """
 
     def __init__(

@@ -45,10 +45,9 @@ DEFAULT_SETTINGS: dict[str, Any] = {
 
 # Settings of ours for one dynamics model, over DEFAULT_SETTINGS.
 DYNAMICS_SETTINGS: dict[str, dict[str, Any]] = {
-    # Measured on the noisy Unichain over 20 seeds (README, "Results"): fewer model steps per real step keep
-    # the network from fitting the observation noise (50 steps: 12/20 solved), and a wider box lets imagined
-    # trajectories reach past the frontier, whose information gain then outweighs that of the never-seen
-    # states past the left wall (margin 0.5: 16/20; 1.0: 19/20).
+    # Measured on the noisy Unichain over 20 seeds (README, "Results"): with the fixed outputscale, 20 model
+    # steps per real step solved 16/20 (10: 15/20); with the 0.5 box imagined trajectories drifted past the
+    # left wall into never-seen states, and the 1.0 box solved 19/20. Worse on the noiseless Unichain100.
     "deep_kernel": {"model_train_steps": 20, "imagined_obs_margin": 1.0},
 }
 
