@@ -16,6 +16,7 @@ summary table with the seconds per run split into fit / imagine / update::
 
 import argparse
 import dataclasses
+import hashlib
 import importlib
 import json
 import math
@@ -34,7 +35,18 @@ from stable_baselines3.common.env_util import make_vec_env
 from sb3_bae.common.random_agent import RandomAgent
 from sb3_bae.metrics import CoverageCallback, make_coverage_tracker
 
-__all__ = ["METHODS", "RunResult", "get_runner", "load_results", "main", "run_single", "summarize", "train_random"]
+__all__ = [
+    "METHODS",
+    "RunResult",
+    "get_runner",
+    "load_results",
+    "main",
+    "run_id",
+    "run_key",
+    "run_single",
+    "summarize",
+    "train_random",
+]
 
 METHODS: dict[str, str] = {
     "random": "sb3_bae.experiments.exploration:train_random",
@@ -139,6 +151,17 @@ def run_key(
     """
     config = [method, env_id, int(seed), int(total_timesteps), env_kwargs or {}, method_kwargs or {}, bool(stop_at_goal)]
     return json.dumps(config, sort_keys=True, default=_json_default)
+
+
+def run_id(key: str) -> str:
+    """
+    A short, file-name-safe form of a run's identity, for the names of the files the run writes: runs that
+    differ only in their settings get different files (issue 11).
+
+    :param key: a ``run_key``
+    :return: the first 10 hex digits of the key's SHA-256
+    """
+    return hashlib.sha256(key.encode()).hexdigest()[:10]
 
 
 def get_runner(method: str) -> Runner:

@@ -4,14 +4,18 @@ Experiment suites: methods x envs x seeds in parallel processes, on top of ``exp
 Each run follows the paper's protocol by default: one episode of the env's time limit T, ending at the first
 step that reaches the goal (``--no-stop-at-goal`` runs on to T). A suite folder ``--out`` holds::
 
-    runs.jsonl                       one RunResult per finished run (the format of exploration.load_results)
-    curves/<env>/<method>_<seed>.csv per-step curves: step, coverage, return, solved, steps_to_goal
-    results.md, <env>.png            the table and the plots (``aggregate.py``; ``--report-dir`` moves them)
-    runs/<env>/<method>_<seed>/ ...  TensorBoard dashboards (``tensorboard.py``; ``--tensorboard-log`` moves them)
+    runs.jsonl                             one RunResult per finished run (the format of exploration.load_results)
+    curves/<env>/<method>_<seed>_<id>.csv  per-step curves: step, coverage, return, solved, steps_to_goal
+    results.md, <env>.png                  the table and the plots (``aggregate.py``; ``--report-dir`` moves them)
+    runs/<env>/<method>_<seed>_<id>/ ...   TensorBoard dashboards (``tensorboard.py``; ``--tensorboard-log`` moves them)
 
-A run counts as finished once its line is in ``runs.jsonl`` (written last, after its CSV and TensorBoard run):
-rerunning the same command after an interruption skips the finished runs and does the others. Runs with other
-settings (timesteps, kwargs, stop at goal) are different runs.
+``<id>`` is the run's identity (``exploration.run_id`` of its ``run_key``: method, env, seed, timesteps, kwargs,
+stop at goal), so runs with other settings write other files. A run is finished once its line is in
+``runs.jsonl``: the line is appended last, in one write, after the run's CSV and TensorBoard run. Rerunning the
+same command after an interruption skips the finished runs and does the others; it first cuts away a last line
+that a kill left half-written, and rewrites from its line any file of a finished run that is missing or does not
+agree with it (the line holds the whole run). When the driver dies, even by SIGKILL, its worker processes exit
+within a second or so.
 
 Local (the default backend, one torch thread per process)::
 
@@ -34,12 +38,17 @@ import fnmatch
 import json
 import os
 import sys
+import threading
+import time
 import traceback
+import warnings
 from collections.abc import Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from sb3_bae.experiments.aggregate import aggregate, env_slug, markdown_table
 from sb3_bae.experiments.exploration import (
@@ -48,10 +57,11 @@ from sb3_bae.experiments.exploration import (
     default_timesteps,
     get_runner,
     load_results,
+    run_id,
     run_key,
     run_single,
 )
-from sb3_bae.experiments.tensorboard import run_dir, write_dashboards, write_run
+from sb3_bae.experiments.tensorboard import METRICS, RUN_TAGS, read_run, run_dir, write_dashboards, write_run
 
 __all__ = [
     "BACKENDS",
@@ -64,6 +74,8 @@ __all__ = [
     "main",
     "plan_jobs",
     "read_curves",
+    "repair_results_file",
+    "run_files_agree",
     "run_suite",
     "write_curves",
 ]
@@ -71,6 +83,8 @@ __all__ = [
 BACKENDS = ("local", "ray")
 CURVE_COLUMNS = ("step", "coverage", "return", "solved", "steps_to_goal")
 RUNS_FILE = "runs.jsonl"
+# How often a pool worker checks that the driver is still alive
+PARENT_POLL_SECONDS = 0.5
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,6 +115,11 @@ class Job:
         return run_key(
             self.method, self.env_id, self.seed, self.total_timesteps, self.env_kwargs, self.method_kwargs, self.stop_at_goal
         )
+
+    @property
+    def run_id(self) -> str:
+        """The short identity in the names of the run's files (``exploration.run_id`` of ``key``)."""
+        return run_id(self.key)
 
 
 def kwargs_for_method(method: str, method_kwargs: dict[str, dict[str, Any]] | None) -> dict[str, Any]:
@@ -154,15 +173,17 @@ def plan_jobs(
     return jobs
 
 
-def curve_path(out: str | os.PathLike, env_id: str, method: str, seed: int) -> Path:
+def curve_path(out: str | os.PathLike, run: Job | RunResult) -> Path:
     """
     :param out: suite folder
-    :param env_id: env id
-    :param method: method name
-    :param seed: seed
-    :return: ``<out>/curves/<env>/<method>_<seed>.csv``
+    :param run: a job or its result (the same path for both)
+    :return: ``<out>/curves/<env>/<method>_<seed>_<id>.csv``, ``<id>`` the run's ``run_id``
     """
-    return Path(out) / "curves" / env_slug(env_id) / f"{method}_{seed}.csv"
+    return Path(out) / "curves" / env_slug(run.env_id) / f"{run.method}_{run.seed}_{run_id(run.key)}.csv"
+
+
+def _tensorboard_dir(root: str | os.PathLike, run: Job | RunResult) -> Path:
+    return run_dir(root, run.env_id, run.method, run.seed, run_id(run.key))
 
 
 def write_curves(path: str | os.PathLike, result: RunResult) -> Path:
@@ -186,6 +207,8 @@ def write_curves(path: str | os.PathLike, result: RunResult) -> Path:
         for step, (coverage, ret) in enumerate(zip(result.coverage, result.returns), start=1):
             solved = int(goal is not None and step >= goal)
             writer.writerow([step, repr(float(coverage)), repr(float(ret)), solved, "" if goal is None else goal])
+        file.flush()
+        os.fsync(file.fileno())
     os.replace(tmp, path)
     return path
 
@@ -204,18 +227,113 @@ def read_curves(path: str | os.PathLike) -> dict[str, list[float]]:
     return columns
 
 
-def _append_line(path: Path, line: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "ab+") as file:
-        # An interrupted write may have left a partial last line: start a fresh one
-        file.seek(0, os.SEEK_END)
-        if file.tell() > 0:
-            file.seek(-1, os.SEEK_END)
-            if file.read(1) != b"\n":
+def _parse_line(line: bytes) -> RunResult | None:
+    try:
+        return RunResult.from_dict(json.loads(line))
+    except (UnicodeDecodeError, json.JSONDecodeError, TypeError, AttributeError):
+        return None
+
+
+def repair_results_file(path: str | os.PathLike) -> int:
+    """
+    Cut away a last line of a results file that a kill left half-written (with a warning), so that the next
+    appended line starts a line of its own. A complete last line that only lacks its newline gets one.
+
+    :param path: a JSON-lines results file (a missing one is left missing)
+    :return: the number of bytes cut away
+    """
+    path = Path(path)
+    if not path.exists():
+        return 0
+    with open(path, "rb+") as file:
+        data = file.read()
+        body = data[:-1] if data.endswith(b"\n") else data
+        start = body.rfind(b"\n") + 1
+        last = body[start:]
+        if not last.strip() or _parse_line(last) is not None:
+            if data and not data.endswith(b"\n"):
                 file.write(b"\n")
-        file.write(line.encode() + b"\n")
+                file.flush()
+                os.fsync(file.fileno())
+            return 0
+        file.truncate(start)
         file.flush()
         os.fsync(file.fileno())
+    warnings.warn(
+        f"Removed a half-written last line of {path} ({len(data) - start} bytes, the run is redone): {last[:80]!r}...",
+        stacklevel=2,
+    )
+    return len(data) - start
+
+
+def _append_line(path: Path, line: str) -> None:
+    # One write of the whole line, then fsync: a kill leaves the line whole or a torn tail that
+    # repair_results_file cuts away; the file is only ever appended to by the suite's driver
+    path.parent.mkdir(parents=True, exist_ok=True)
+    data = line.encode() + b"\n"
+    fd = os.open(path, os.O_RDWR | os.O_APPEND | os.O_CREAT, 0o644)
+    try:
+        size = os.fstat(fd).st_size
+        if size > 0 and os.pread(fd, 1, size - 1) != b"\n":
+            data = b"\n" + data
+        view = memoryview(data)
+        while view:
+            view = view[os.write(fd, view) :]
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _curves_agree(path: Path, result: RunResult) -> bool:
+    try:
+        curves = read_curves(path)
+    except (OSError, ValueError, KeyError, TypeError, csv.Error):
+        return False
+    points = list(zip(result.coverage, result.returns))
+    goal = result.steps_to_goal if result.solved else None
+    return (
+        curves["step"] == list(range(1, len(points) + 1))
+        and list(zip(curves["coverage"], curves["return"])) == [(float(c), float(r)) for c, r in points]
+        and all(value == goal for value in curves["steps_to_goal"])
+    )
+
+
+def _tensorboard_agrees(directory: Path, result: RunResult) -> bool:
+    if not directory.is_dir():
+        return False
+    try:
+        scalars = read_run(directory)
+    except Exception:  # a damaged event file, whatever TensorBoard's reader raises: the run is rewritten
+        return False
+    for metric, attribute in METRICS.items():
+        values = getattr(result, attribute)
+        points = scalars.get(RUN_TAGS[metric], [])
+        # Event files hold float32; a second event file (a stale writer) would repeat the steps
+        if [step for step, _ in points] != list(range(1, len(values) + 1)):
+            return False
+        if [value for _, value in points] != [float(np.float32(value)) for value in values]:
+            return False
+    return True
+
+
+def run_files_agree(out: str | os.PathLike, result: RunResult, tensorboard_log: str | os.PathLike | None) -> bool:
+    """
+    Whether a finished run's files exist and hold what its line in ``runs.jsonl`` holds.
+
+    :param out: suite folder
+    :param result: the run, as read from ``runs.jsonl``
+    :param tensorboard_log: TensorBoard root, ``None`` for no dashboards
+    :return: the CSV (and the TensorBoard run) agree with ``result``
+    """
+    if not _curves_agree(curve_path(out, result), result):
+        return False
+    return tensorboard_log is None or _tensorboard_agrees(_tensorboard_dir(tensorboard_log, result), result)
+
+
+def _write_run_files(out: Path, tb_root: Path | None, result: RunResult) -> None:
+    write_curves(curve_path(out, result), result)
+    if tb_root is not None:
+        write_run(tb_root, result, keyed=True)
 
 
 def _execute(job: Job) -> tuple[Job, RunResult | None, str | None]:
@@ -233,8 +351,17 @@ def _execute(job: Job) -> tuple[Job, RunResult | None, str | None]:
     return job, result, None
 
 
-def _init_worker() -> None:
+def _exit_with_parent(parent_pid: int) -> None:
+    # Reparented (to init or a subreaper): the driver is gone, whatever killed it
+    while os.getppid() == parent_pid:
+        time.sleep(PARENT_POLL_SECONDS)
+    os._exit(1)
+
+
+def _init_worker(parent_pid: int) -> None:
     os.environ["OMP_NUM_THREADS"] = "1"
+    # A driver killed by SIGKILL cannot stop its pool, whose workers would wait on the task pipe forever (issue 11)
+    threading.Thread(target=_exit_with_parent, args=(parent_pid,), name="suite-watchdog", daemon=True).start()
 
 
 def _local_results(jobs: Sequence[Job], n_jobs: int) -> Iterator[tuple[Job, RunResult | None, str | None]]:
@@ -242,7 +369,8 @@ def _local_results(jobs: Sequence[Job], n_jobs: int) -> Iterator[tuple[Job, RunR
         for job in jobs:
             yield _execute(job)
         return
-    with ProcessPoolExecutor(max_workers=n_jobs, mp_context=get_context("spawn"), initializer=_init_worker) as pool:
+    context = get_context("spawn")
+    with ProcessPoolExecutor(n_jobs, mp_context=context, initializer=_init_worker, initargs=(os.getpid(),)) as pool:
         futures = [pool.submit(_execute, job) for job in jobs]
         try:
             for future in as_completed(futures):
@@ -320,17 +448,18 @@ def run_suite(
     tb_root = None if tensorboard_log is None else Path(tensorboard_log or out / "runs")
     jobs = plan_jobs(methods, env_ids, seeds, total_timesteps, env_kwargs, method_kwargs, stop_at_goal)
     runs_file = out / RUNS_FILE
+    repair_results_file(runs_file)
     done = {result.key: result for result in load_results(runs_file)}
 
-    # Finished runs whose files went missing get them back from their results line
+    # A finished run's line holds all of it: files that went missing or were changed are rewritten from it
+    restored = 0
     for job in jobs:
         result = done.get(job.key)
-        if result is None:
-            continue
-        if not curve_path(out, job.env_id, job.method, job.seed).exists():
-            write_curves(curve_path(out, job.env_id, job.method, job.seed), result)
-        if tb_root is not None and not run_dir(tb_root, job.env_id, job.method, job.seed).exists():
-            write_run(tb_root, result)
+        if result is not None and not run_files_agree(out, result, tb_root):
+            _write_run_files(out, tb_root, result)
+            restored += 1
+    if restored:
+        print(f"Rewrote the files of {restored} finished run(s) from {runs_file}", file=sys.stderr)
 
     todo = [job for job in jobs if job.key not in done]
     if len(todo) < len(jobs):
@@ -344,9 +473,7 @@ def run_suite(
                 failures.append(job)
                 bar.write(f"Run {job.method} {job.env_id} seed {job.seed} failed:\n{error}")
                 continue
-            write_curves(curve_path(out, job.env_id, job.method, job.seed), result)
-            if tb_root is not None:
-                write_run(tb_root, result)
+            _write_run_files(out, tb_root, result)
             # Last: the line marks the run as finished
             _append_line(runs_file, result.to_json())
             done[job.key] = result

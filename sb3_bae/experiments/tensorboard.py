@@ -5,6 +5,7 @@ Layout under the TensorBoard root (``tensorboard --logdir runs/``)::
 
     runs/<env>/<method>_<seed>/      one run per method and seed: exploration/coverage,
                                      exploration/cumulative_return, exploration/solved, exploration/steps_to_goal
+                                     (the suite's are ``<method>_<seed>_<run id>/``: one per run identity)
     runs/<env>/<method>_aggregate/   over seeds: <env>/coverage/{median,q25,q75}, <env>/return/{median,q25,q75}
     runs/<env>/layout/               the custom-scalars layout of the env (see ``dashboard_layout``)
 
@@ -26,7 +27,7 @@ from tensorboard.plugins.custom_scalar import layout_pb2
 from torch.utils.tensorboard import SummaryWriter
 
 from sb3_bae.experiments.aggregate import curve_band, env_slug, group_results
-from sb3_bae.experiments.exploration import RunResult
+from sb3_bae.experiments.exploration import RunResult, run_id
 
 __all__ = [
     "LAYOUT_TAG",
@@ -37,6 +38,7 @@ __all__ = [
     "aggregate_tag",
     "dashboard_layout",
     "read_layout",
+    "read_run",
     "run_dir",
     "write_aggregate",
     "write_dashboards",
@@ -51,15 +53,17 @@ STATS: tuple[str, ...] = ("median", "q25", "q75")
 LAYOUT_TAG = "custom_scalars__config__"
 
 
-def run_dir(root: str | os.PathLike, env_id: str, method: str, seed: int) -> Path:
+def run_dir(root: str | os.PathLike, env_id: str, method: str, seed: int, identity: str | None = None) -> Path:
     """
     :param root: TensorBoard root
     :param env_id: env id
     :param method: method name
     :param seed: seed
-    :return: ``<root>/<env>/<method>_<seed>``
+    :param identity: the run's ``run_id``, ``None`` for none
+    :return: ``<root>/<env>/<method>_<seed>``, or ``<root>/<env>/<method>_<seed>_<identity>``
     """
-    return Path(root) / env_slug(env_id) / f"{method}_{seed}"
+    name = f"{method}_{seed}" if identity is None else f"{method}_{seed}_{identity}"
+    return Path(root) / env_slug(env_id) / name
 
 
 def aggregate_dir(root: str | os.PathLike, env_id: str, method: str) -> Path:
@@ -90,16 +94,19 @@ def _fresh_writer(directory: Path) -> SummaryWriter:
     return SummaryWriter(log_dir=str(directory))
 
 
-def write_run(root: str | os.PathLike, result: RunResult) -> Path:
+def write_run(root: str | os.PathLike, result: RunResult, keyed: bool = False) -> Path:
     """
-    Write one run's curves (the x axis is the real step, from 1).
+    Write one run's curves (the x axis is the real step, from 1), replacing the folder whole: the events go to a
+    temporary folder, renamed once complete.
 
     :param root: TensorBoard root
     :param result: the run
+    :param keyed: name the folder after the run's identity too (``run_dir``'s ``identity``), as the suite does
     :return: the run's folder
     """
-    directory = run_dir(root, result.env_id, result.method, result.seed)
-    writer = _fresh_writer(directory)
+    directory = run_dir(root, result.env_id, result.method, result.seed, run_id(result.key) if keyed else None)
+    partial = directory.with_name(f".{directory.name}.partial")
+    writer = _fresh_writer(partial)
     try:
         for metric, attribute in METRICS.items():
             for step, value in enumerate(getattr(result, attribute), start=1):
@@ -111,7 +118,22 @@ def write_run(root: str | os.PathLike, result: RunResult) -> Path:
             writer.add_scalar("exploration/steps_to_goal", goal, goal)
     finally:
         writer.close()
+    if directory.exists():
+        shutil.rmtree(directory)
+    os.replace(partial, directory)
     return directory
+
+
+def read_run(directory: str | os.PathLike) -> dict[str, list[tuple[int, float]]]:
+    """
+    Read a run's scalars back with TensorBoard's own event reader.
+
+    :param directory: a run folder (as ``write_run`` writes)
+    :return: tag -> ``(step, value)`` of every event, in file order (empty if the folder holds no events)
+    """
+    accumulator = EventAccumulator(str(directory), size_guidance={"scalars": 0})
+    accumulator.Reload()
+    return {tag: [(event.step, event.value) for event in accumulator.Scalars(tag)] for tag in accumulator.Tags()["scalars"]}
 
 
 def write_aggregate(root: str | os.PathLike, env_id: str, method: str, runs: Sequence[RunResult]) -> Path:
