@@ -6,6 +6,7 @@ from sb3_bae.experiments.aggregate import (
     aggregate,
     curve_band,
     env_slug,
+    format_mean_error,
     latest_results,
     main,
     markdown_table,
@@ -78,7 +79,8 @@ def test_curve_band_unequal_lengths_against_numpy():
 def test_mc_standard_error_against_scipy():
     values = [0.2, 0.5, 0.9, 0.4, 0.7, 1.0]
     assert mc_standard_error(values) == pytest.approx(1.645 * stats.sem(values))
-    assert mc_standard_error([3.0]) == 0.0
+    assert mc_standard_error([3.0]) is None  # one seed: no standard error exists
+    assert mc_standard_error([]) is None
     assert mc_standard_error([2.0, 2.0, 2.0]) == 0.0
 
 
@@ -96,6 +98,7 @@ def test_summarize_group():
     assert row.return_error == pytest.approx(1.645 * stats.sem([1, 1, 0]))
     unsolved = summarize_group([make_result("random", 0, [0.1])])
     assert unsolved.n_solved == 0 and unsolved.median_steps_to_goal is None
+    assert unsolved.coverage_error is None and unsolved.return_error is None
 
 
 def test_markdown_table():
@@ -109,7 +112,18 @@ def test_markdown_table():
     assert cells[2] == "3" and cells[5] == "0/3" and cells[6] == "-"
     assert cells[3] == f"{0.3:.3f} +- {1.645 * stats.sem([0.2, 0.3, 0.4]):.3f}"
     bae_row = next(line for line in lines if "| BAE GP |" in line)
-    assert "| 2/2 |" in bae_row and "1.000 +- 0.000" in bae_row
+    assert "| 2/2 |" in bae_row and "1.000 +- 0.000" in bae_row  # two equal seeds: a real zero
+
+
+def test_one_seed_table_has_no_standard_error():
+    # Issue 11: a single seed printed "+- 0.000", a standard error that does not exist
+    table = markdown_table([make_result("random", 0, [0.1, 0.25], [0, 1])])
+    row = next(line for line in table.splitlines() if "| Random |" in line)
+    cells = [cell.strip() for cell in row.strip("|").split("|")]
+    assert cells[3] == "0.250 +- n/a" and cells[4] == "1 +- n/a"
+    assert "0.000" not in row
+    assert format_mean_error(0.5, 0.01234, ".3f") == "0.500 +- 0.012"
+    assert format_mean_error(2.0, 0.5, ".3g", ".2g") == "2 +- 0.5"
 
 
 def test_latest_results():

@@ -29,6 +29,7 @@ __all__ = [
     "aggregate",
     "curve_band",
     "env_slug",
+    "format_mean_error",
     "group_results",
     "latest_results",
     "main",
@@ -114,17 +115,29 @@ def curve_band(curves: Sequence[Sequence[float]], length: int | None = None) -> 
     return CurveBand(np.arange(1, length + 1), median, lower, upper, len(curves))
 
 
-def mc_standard_error(values: Sequence[float]) -> float:
+def mc_standard_error(values: Sequence[float]) -> float | None:
     """
     The 90 % Monte Carlo standard error of a mean, ``1.645 * sd / sqrt(n)`` with the sample standard deviation.
 
     :param values: one value per seed
-    :return: the half-width (0 for fewer than two values)
+    :return: the half-width, ``None`` for fewer than two values (no sample standard deviation exists)
     """
     values = np.asarray(values, dtype=float)
     if len(values) < 2:
-        return 0.0
+        return None
     return MC_Z * float(np.std(values, ddof=1)) / math.sqrt(len(values))
+
+
+def format_mean_error(mean: float, error: float | None, spec: str, error_spec: str | None = None) -> str:
+    """
+    :param mean: a mean
+    :param error: its standard error, ``None`` where none exists (one seed)
+    :param spec: format spec of the mean (``".3f"``)
+    :param error_spec: format spec of the error, ``None`` for ``spec``
+    :return: ``"<mean> +- <error>"``, or ``"<mean> +- n/a"`` without an error
+    """
+    error_text = "n/a" if error is None else format(error, error_spec or spec)
+    return f"{format(mean, spec)} +- {error_text}"
 
 
 @dataclasses.dataclass
@@ -136,9 +149,9 @@ class EnvSummary:
     :param method: method name
     :param n: number of seeds
     :param coverage_mean: mean final coverage
-    :param coverage_error: its 90 % Monte Carlo standard error
+    :param coverage_error: its 90 % Monte Carlo standard error, ``None`` for one seed
     :param return_mean: mean final cumulative extrinsic return
-    :param return_error: its 90 % Monte Carlo standard error
+    :param return_error: its 90 % Monte Carlo standard error, ``None`` for one seed
     :param n_solved: seeds that reached the goal
     :param median_steps_to_goal: median steps to goal over the solved seeds (``None`` if none)
     :param mean_seconds: mean wall seconds per run
@@ -148,9 +161,9 @@ class EnvSummary:
     method: str
     n: int
     coverage_mean: float
-    coverage_error: float
+    coverage_error: float | None
     return_mean: float
-    return_error: float
+    return_error: float | None
     n_solved: int
     median_steps_to_goal: float | None
     mean_seconds: float
@@ -214,7 +227,8 @@ def _label(method: str) -> str:
 def markdown_table(results: Iterable[RunResult]) -> str:
     """
     The paper's table: per (env, method), mean +- 90 % MC standard error at termination of the coverage and the
-    cumulative extrinsic return, seeds solved and the median steps to goal over the solved seeds.
+    cumulative extrinsic return (``n/a`` for a single seed, which has no standard error), seeds solved and the
+    median steps to goal over the solved seeds.
 
     :param results: runs
     :return: a Markdown table
@@ -238,8 +252,8 @@ def markdown_table(results: Iterable[RunResult]) -> str:
                 env_id,
                 _label(method),
                 str(row.n),
-                f"{row.coverage_mean:.3f} +- {row.coverage_error:.3f}",
-                f"{row.return_mean:.3g} +- {row.return_error:.2g}",
+                format_mean_error(row.coverage_mean, row.coverage_error, ".3f"),
+                format_mean_error(row.return_mean, row.return_error, ".3g", ".2g"),
                 f"{row.n_solved}/{row.n}",
                 steps,
                 f"{row.mean_seconds:.3g}",
