@@ -1,69 +1,93 @@
-"""Time one active real step of BAEPPO against SB3's own ``PPO.train()`` on a batch of the same size.
+"""Time one active real step of BAEPPO (fit + imagine + planning update), against SB3's ``PPO.train()`` and
+against another checkout of this package (a baseline commit), side by side.
 
-One active step = fit the dynamics model + imagine K x J transitions + the PPO update on them. The reference
-is plain ``PPO.train()`` with the same epochs and minibatch size on a rollout of K x J transitions, in the same
-process. Usage::
+One active step = fit the dynamics model + imagine K x J transitions + the PPO update on them. Defaults are
+the paper's Unichain settings with the experiments' own (K=10, J=200, 50 model steps, 5 planning epochs,
+learning rate 1e-3, 100 real transitions in the dataset). Each tree is timed in its own process with one
+torch thread, and the processes alternate (``--rounds``), so that both see the same machine load::
 
-    OMP_NUM_THREADS=1 python benchmarks/planning_step.py --dynamics svgp deep_kernel ensemble --repeats 5
+    git worktree add /tmp/baseline 0929958
+    OMP_NUM_THREADS=1 python benchmarks/planning_step.py --baseline-tree /tmp/baseline --rounds 3
+
+Without ``--baseline-tree`` it times this tree only, and ``--ppo-reference`` adds plain ``PPO.train()`` on a
+rollout of K x J transitions with the same epochs and minibatch size.
 """
 
 import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
 import time
+from pathlib import Path
 
-import numpy as np
-import torch as th
-from stable_baselines3 import PPO
-from stable_baselines3.common.env_util import make_vec_env
-
-import sb3_bae  # noqa: F401
-from sb3_bae import BAEPPO
+REPO = Path(__file__).resolve().parent.parent
+PHASES = ("fit", "imagine", "update")
 
 
-def time_ppo_train(env_id: str, batch: int, n_epochs: int, batch_size: int, repeats: int) -> float:
-    """Median seconds of ``PPO.train()`` on a full rollout buffer of ``batch`` real transitions."""
-    ppo = PPO(
-        "MlpPolicy",
-        make_vec_env(env_id, n_envs=1, seed=0),
-        n_steps=batch,
-        n_epochs=n_epochs,
-        batch_size=batch_size,
-        device="cpu",
-    )
-    ppo.learn(batch)  # fills the buffer once (and trains once: warm-up)
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        ppo.train()
-        times.append(time.perf_counter() - start)
-    return float(np.median(times))
+def time_active_step(env_id: str, dynamics: str, n_data: int, horizon: int, n_imagined: int, planning_epochs: int,
+                     model_train_steps: int, learning_rate: float, repeats: int) -> dict[str, float]:  # fmt: skip
+    """Median seconds per phase of one planning phase after ``n_data`` real transitions (in this process)."""
+    import torch as th
+    from stable_baselines3.common.env_util import make_vec_env
 
+    import sb3_bae  # noqa: F401  (registers the environments)
+    from sb3_bae import BAEPPO
 
-def time_active_step(env_id: str, dynamics: str, n_data: int, horizon: int, n_imagined: int, n_epochs: int, batch_size: int,
-                     model_train_steps: int, repeats: int) -> dict[str, float]:  # fmt: skip
-    """Median seconds of one planning phase (fit, imagine, update) after ``n_data`` real transitions."""
+    th.set_num_threads(1)
     model = BAEPPO(
         "MlpPolicy",
         make_vec_env(env_id, n_envs=1, seed=0),
         dynamics=dynamics,
         horizon=horizon,
         n_imagined=n_imagined,
-        planning_epochs=n_epochs,
-        planning_batch_size=batch_size,
+        planning_epochs=planning_epochs,
         model_train_steps=model_train_steps,
+        learning_rate=learning_rate,
         learning_starts=n_data,
         seed=0,
         device="cpu",
     )
     model.learn(n_data + 1)  # warm-up data plus one planning phase (excluded: first-fit initialisation)
-    phases = {"fit": [], "imagine": [], "update": []}
+    samples: dict[str, list[float]] = {phase: [] for phase in PHASES}
     for _ in range(repeats):
         before = dict(model.timings)
         model.plan()
-        for phase in phases:
-            phases[phase].append(model.timings[phase] - before[phase])
-    result = {phase: float(np.median(values)) for phase, values in phases.items()}
-    result["total"] = sum(result.values())
+        for phase in PHASES:
+            samples[phase].append(model.timings[phase] - before[phase])
+    result = {phase: statistics.median(values) for phase, values in samples.items()}
+    result["total"] = statistics.median([sum(samples[phase][i] for phase in PHASES) for i in range(repeats)])
     return result
+
+
+def time_ppo_train(env_id: str, batch: int, n_epochs: int, batch_size: int, repeats: int) -> float:
+    """Median seconds of SB3's ``PPO.train()`` on a full rollout buffer of ``batch`` real transitions."""
+    import torch as th
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
+
+    import sb3_bae  # noqa: F401
+
+    th.set_num_threads(1)
+    ppo = PPO("MlpPolicy", make_vec_env(env_id, n_envs=1, seed=0), n_steps=batch, n_epochs=n_epochs,
+              batch_size=batch_size, device="cpu")  # fmt: skip
+    ppo.learn(batch)
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        ppo.train()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def _run_in_tree(tree: Path, worker_args: list[str]) -> dict[str, float]:
+    """Run this file's worker in a fresh process that imports ``sb3_bae`` from ``tree``."""
+    env = {**os.environ, "PYTHONPATH": str(tree), "OMP_NUM_THREADS": "1"}
+    output = subprocess.run(
+        [sys.executable, __file__, "--worker", *worker_args], env=env, cwd=tree, check=True, capture_output=True, text=True
+    ).stdout
+    return json.loads(output.strip().splitlines()[-1])
 
 
 def main() -> None:
@@ -74,26 +98,54 @@ def main() -> None:
     parser.add_argument("--horizon", type=int, default=200)
     parser.add_argument("--n-imagined", type=int, default=10)
     parser.add_argument("--model-train-steps", type=int, default=50)
-    parser.add_argument("--settings", nargs="+", default=["10x64", "5x500"], help="PPO epochs x minibatch size pairs")
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--planning-epochs", type=int, default=5)
+    parser.add_argument("--learning-rate", type=float, default=1e-3)
+    parser.add_argument("--repeats", type=int, default=5, help="planning phases timed per process")
+    parser.add_argument("--rounds", type=int, default=3, help="alternating processes per tree and model")
+    parser.add_argument("--baseline-tree", type=Path, default=None, help="another checkout to compare with")
+    parser.add_argument("--ppo-reference", action="store_true", help="also time SB3's PPO.train() on K x J")
+    parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
-    th.set_num_threads(1)
 
-    batch = args.horizon * args.n_imagined
-    print(f"env={args.env} K={args.n_imagined} J={args.horizon} (batch {batch}), n_data={args.n_data}, "
-          f"model_train_steps={args.model_train_steps}, torch threads=1\n")  # fmt: skip
-    print("| dynamics | epochs x minibatch | fit (s) | imagine (s) | update (s) | active step (s) | PPO.train() (s) | ratio |")
-    print("|---|---|---|---|---|---|---|---|")
-    for setting in args.settings:
-        n_epochs, batch_size = (int(v) for v in setting.split("x"))
-        reference = time_ppo_train(args.env, batch, n_epochs, batch_size, args.repeats)
-        for dynamics in args.dynamics:
-            step = time_active_step(args.env, dynamics, args.n_data, args.horizon, args.n_imagined, n_epochs, batch_size,
-                                    args.model_train_steps, args.repeats)  # fmt: skip
-            print(
-                f"| {dynamics} | {n_epochs} x {batch_size} | {step['fit']:.3f} | {step['imagine']:.3f} | {step['update']:.3f} "
-                f"| {step['total']:.3f} | {reference:.3f} | {step['total'] / reference:.2f}x |"
-            )
+    if args.worker:
+        result = time_active_step(args.env, args.dynamics[0], args.n_data, args.horizon, args.n_imagined,
+                                  args.planning_epochs, args.model_train_steps, args.learning_rate, args.repeats)  # fmt: skip
+        print(json.dumps(result))
+        return
+
+    trees = {"this tree": REPO}
+    if args.baseline_tree is not None:
+        trees["baseline"] = args.baseline_tree.resolve()
+    print(f"env={args.env} K={args.n_imagined} J={args.horizon} model_train_steps={args.model_train_steps} "
+          f"planning_epochs={args.planning_epochs} lr={args.learning_rate} n_data={args.n_data}; one torch thread, "
+          f"{args.rounds} alternating processes per tree x {args.repeats} plans each (medians)\n")  # fmt: skip
+    header = "| dynamics | tree | fit (s) | imagine (s) | update (s) | active step (s) |"
+    if len(trees) > 1:
+        header += " this tree / baseline |"
+    print(header)
+    print("|---" * (header.count("|") - 1) + "|")
+    for dynamics in args.dynamics:
+        worker_args = ["--env", args.env, "--dynamics", dynamics, "--n-data", str(args.n_data), "--horizon",
+                       str(args.horizon), "--n-imagined", str(args.n_imagined), "--model-train-steps",
+                       str(args.model_train_steps), "--planning-epochs", str(args.planning_epochs),
+                       "--learning-rate", str(args.learning_rate), "--repeats", str(args.repeats)]  # fmt: skip
+        runs: dict[str, list[dict[str, float]]] = {name: [] for name in trees}
+        for _ in range(args.rounds):
+            for name, tree in trees.items():
+                runs[name].append(_run_in_tree(tree, worker_args))
+        medians = {name: {key: statistics.median(r[key] for r in results) for key in (*PHASES, "total")}
+                   for name, results in runs.items()}  # fmt: skip
+        for name, m in medians.items():
+            row = f"| {dynamics} | {name} | {m['fit']:.3f} | {m['imagine']:.3f} | {m['update']:.3f} | {m['total']:.3f} |"
+            if len(trees) > 1:
+                ratio = m["total"] / medians["baseline"]["total"]
+                row += f" {ratio:.2f} |" if name != "baseline" else " 1.00 |"
+            print(row, flush=True)
+    if args.ppo_reference:
+        batch = args.horizon * args.n_imagined
+        reference = time_ppo_train(args.env, batch, args.planning_epochs, max(2, batch // 4), args.repeats)
+        print(f"\nSB3 PPO.train() on {batch} transitions, {args.planning_epochs} epochs x minibatch {batch // 4}: "
+              f"{reference:.3f} s")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -1,9 +1,9 @@
 """BAEPPO: PPO that plans to explore with a Bayesian dynamics model (Bayesian Active Exploration)."""
 
+import math
 import time
 import warnings
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from typing import Any, ClassVar, Literal, TypeVar
 
 import numpy as np
@@ -14,12 +14,14 @@ from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
-from stable_baselines3.common.utils import obs_as_tensor
+from stable_baselines3.common.utils import obs_as_tensor, update_learning_rate
 from stable_baselines3.common.vec_env import VecEnv
+from torch.nn import functional as F
 
-from sb3_bae.bae.imagination import ImaginedRewardFn, TerminationFn, imagine
-from sb3_bae.bae.policies import MlpPolicy
+from sb3_bae.bae.imagination import ImaginationStats, ImaginedRewardFn, TerminationFn, imagine
+from sb3_bae.bae.policies import MlpPolicy, log_prob_and_values, to_env_actions
 from sb3_bae.bae.reward_model import RewardModel
+from sb3_bae.common.info_keys import EXTRINSIC_REWARD, TERMINAL_OBSERVATION, TIME_LIMIT_TRUNCATED
 from sb3_bae.dynamics import DynamicsModel, TransitionDataset, make_dynamics
 from sb3_bae.dynamics.data import check_spaces
 
@@ -42,13 +44,15 @@ class BAEPPO(PPO):
     exactly that many (for ``n_envs=1``; a multiple of ``n_envs`` otherwise).
 
     The PPO parameters below (up to ``device``) keep their SB3 meaning and apply to the optional update on
-    real rollouts (``real_update=True``); the imagined update uses ``planning_*`` settings and the same
-    clip range, value coefficient, gradient clipping and optimiser.
+    real rollouts (``real_update=True``, logged as ``train/*``); the imagined update uses ``planning_*``
+    settings and the same learning rate, clip ranges, value coefficient, gradient clipping, ``target_kl`` and
+    optimiser, and logs as ``bae/*`` (``bae/n_planning_updates`` counts its epochs).
 
     :param policy: The policy model to use (MlpPolicy, ...)
     :param env: The environment to learn from (if registered in Gym, can be str)
     :param learning_rate: The learning rate, it can be a function of the current progress remaining (from 1 to 0)
-    :param n_steps: Number of real steps per env between log dumps (and between real-rollout updates)
+    :param n_steps: Number of real steps per env between log dumps (and the length of the real rollout that
+        ``real_update`` trains on); the default suits runs of a few hundred real steps
     :param batch_size: Minibatch size of the real-rollout update
     :param n_epochs: Number of epochs of the real-rollout update
     :param gamma: Discount factor
@@ -86,9 +90,12 @@ class BAEPPO(PPO):
     :param termination_fn: optional ``termination_fn(obs, action, next_obs) -> (batch,) bool`` for imagination
     :param planning_epochs: PPO epochs on each imagined batch
     :param planning_batch_size: minibatch size of the imagined update (default: a quarter of the batch)
-    :param real_update: also run a PPO update on each real rollout of ``n_steps`` with extrinsic rewards
-    :param imagined_obs_margin: imagined states are clipped to the range of the real data widened by this
-        fraction of it on each side (and to the observation space's bounds)
+    :param real_update: also run SB3's own PPO update (``train/*`` logs) on each real rollout of ``n_steps``
+        steps, with the env's rewards: for tasks whose reward the agent should also learn to collect, on top of
+        the planned exploration. Off in the paper
+    :param imagined_obs_margin: imagined states are clipped to the range of the real states seen so far, in
+        the agent's units, widened by this fraction of it on each side (and to the observation space's bounds,
+        normalised under ``VecNormalize``)
     :param imagined_reward_bound: imagined rewards are clipped to ``[-bound, bound]``
     :param imagined_sampling: ``"predictive"`` draws imagined next states from the posterior predictive;
         ``"epistemic"`` from the posterior of the latent dynamics only (no observation noise), so that noise on
@@ -104,7 +111,7 @@ class BAEPPO(PPO):
         policy: str | type[ActorCriticPolicy],
         env: GymEnv | str,
         learning_rate: float | Schedule = 3e-4,
-        n_steps: int = 256,
+        n_steps: int = 64,
         batch_size: int = 64,
         n_epochs: int = 10,
         gamma: float = 0.99,
@@ -176,18 +183,23 @@ class BAEPPO(PPO):
             device=device,
             _init_setup_model=False,
         )
-        if not callable(horizon) and int(horizon) < 1:
-            raise ValueError(f"horizon must be >= 1, got {horizon}")
-        for name, value in (("n_imagined", n_imagined), ("plan_freq", plan_freq), ("planning_epochs", planning_epochs)):
-            if int(value) < 1:
-                raise ValueError(f"{name} must be >= 1, got {value}")
-        for name, value in (("learning_starts", learning_starts), ("model_train_steps", model_train_steps)):
-            if int(value) < 0:
-                raise ValueError(f"{name} must be >= 0, got {value}")
-        if planning_batch_size is not None and planning_batch_size < 2:
-            raise ValueError(f"planning_batch_size must be >= 2, got {planning_batch_size}")
+        _check_arguments(
+            horizon=horizon,
+            n_imagined=n_imagined,
+            plan_freq=plan_freq,
+            planning_epochs=planning_epochs,
+            learning_starts=learning_starts,
+            model_train_steps=model_train_steps,
+            planning_batch_size=planning_batch_size,
+            eig_coef=eig_coef,
+            extrinsic_coef=extrinsic_coef,
+            imagined_obs_margin=imagined_obs_margin,
+            imagined_reward_bound=imagined_reward_bound,
+        )
         if not (callable(extrinsic_reward) or extrinsic_reward in ("none", "learned")):
             raise ValueError(f"extrinsic_reward must be 'none', 'learned' or a callable, got {extrinsic_reward!r}")
+        if termination_fn is not None and not callable(termination_fn):
+            raise ValueError(f"termination_fn must be a callable or None, got {termination_fn!r}")
         if imagined_sampling not in ("predictive", "epistemic"):
             raise ValueError(f"imagined_sampling must be 'predictive' or 'epistemic', got {imagined_sampling!r}")
         if not isinstance(dynamics, (str, DynamicsModel)):
@@ -212,6 +224,8 @@ class BAEPPO(PPO):
         self.transition_dataset: TransitionDataset | None = None
         # Cumulative wall-clock seconds of each planning phase, for experiments and logs.
         self.timings = {"fit": 0.0, "imagine": 0.0, "update": 0.0}
+        # Planning updates (one per epoch on an imagined batch), counted apart from SB3's ``_n_updates``.
+        self.n_planning_updates = 0
         if _init_setup_model:
             self._setup_model()
 
@@ -230,9 +244,12 @@ class BAEPPO(PPO):
             RewardModel(self.dynamics.input_dim).to(self.device) if self.extrinsic_reward == "learned" else None
         )
         self._imagined_buffers: dict[int, RolloutBuffer] = {}
-        if isinstance(self.observation_space, spaces.Box):
-            self._space_low = th.as_tensor(self.observation_space.low, dtype=th.float32, device=self.device)
-            self._space_high = th.as_tensor(self.observation_space.high, dtype=th.float32, device=self.device)
+        self._last_imagined_buffer: RolloutBuffer | None = None
+
+    @property
+    def imagined_buffer(self) -> RolloutBuffer | None:
+        """The imagined batch of the latest planning phase (one column per trajectory), None before the first."""
+        return self._last_imagined_buffer
 
     # ----------------------------------------------------------------------------------------------------------
     # Planning: fit, imagine, update (Algorithm 1)
@@ -240,8 +257,8 @@ class BAEPPO(PPO):
     def current_horizon(self) -> int:
         """The imagined horizon J at the current progress (``horizon`` or its schedule zeta)."""
         value = self.horizon(self._current_progress_remaining) if callable(self.horizon) else self.horizon
-        if int(value) < 1:
-            raise ValueError(f"The horizon schedule returned {value}; it must be >= 1")
+        if not _is_whole(value) or int(value) < 1:
+            raise ValueError(f"The horizon schedule returned {value}; it must be a whole number >= 1")
         return int(value)
 
     def _imagined_buffer(self, horizon: int) -> RolloutBuffer:
@@ -257,27 +274,43 @@ class BAEPPO(PPO):
             )
         return self._imagined_buffers[horizon]
 
-    def _imagined_obs_bounds(self) -> tuple[th.Tensor, th.Tensor]:
+    def _observation_bounds(self) -> tuple[th.Tensor, th.Tensor]:
+        """The observation space's bounds in the units the agent sees (normalised under ``VecNormalize``)."""
+        space = self.observation_space
+        low = th.as_tensor(space.low, dtype=th.float32)  # type: ignore[attr-defined]
+        high = th.as_tensor(space.high, dtype=th.float32)  # type: ignore[attr-defined]
+        vec_normalize = self.get_vec_normalize_env()
+        if vec_normalize is not None and vec_normalize.norm_obs:
+            # VecNormalize leaves ``observation_space`` in raw units; the agent sees (obs - mean) / std, clipped.
+            low = th.as_tensor(vec_normalize.normalize_obs(np.nan_to_num(space.low)), dtype=th.float32)  # type: ignore[attr-defined]
+            high = th.as_tensor(vec_normalize.normalize_obs(np.nan_to_num(space.high)), dtype=th.float32)  # type: ignore[attr-defined]
+            low = th.where(th.isinf(th.as_tensor(space.low)), -vec_normalize.clip_obs, low)  # type: ignore[attr-defined]
+            high = th.where(th.isinf(th.as_tensor(space.high)), vec_normalize.clip_obs, high)  # type: ignore[attr-defined]
+        return low, high
+
+    def imagined_obs_bounds(self) -> tuple[th.Tensor, th.Tensor]:
+        """
+        The box imagined states are clipped to: the range of the real states seen so far (in the agent's
+        units), widened by ``imagined_obs_margin`` of it on each side, within the observation space's bounds.
+
+        :return: ``(low, high)``, each ``(obs_dim,)``
+        """
         assert self.transition_dataset is not None
-        obs_dim = self.dynamics.obs_dim
-        seen = self.transition_dataset.inputs[:, :obs_dim]
-        reached = seen + self.transition_dataset.targets
-        low = th.minimum(seen.min(0).values, reached.min(0).values).to(self.device, th.float32)
-        high = th.maximum(seen.max(0).values, reached.max(0).values).to(self.device, th.float32)
-        margin = self.imagined_obs_margin * (high - low).clamp_min(1e-3)
-        low, high = low - margin, high + margin
-        return th.maximum(low, self._space_low), th.minimum(high, self._space_high)
+        seen_low, seen_high = self.transition_dataset.obs_low, self.transition_dataset.obs_high
+        margin = self.imagined_obs_margin * (seen_high - seen_low).clamp_min(1e-3)
+        space_low, space_high = self._observation_bounds()
+        low = th.maximum(seen_low - margin, space_low)
+        high = th.minimum(seen_high + margin, space_high)
+        return low.to(self.device), high.to(self.device)
 
     def _fit_models(self) -> None:
         assert self.transition_dataset is not None
-        start = time.perf_counter()
         loss = self.dynamics.fit(self.transition_dataset, self.model_train_steps)
         self.logger.record_mean("bae/model_loss", loss)
         if self.reward_model is not None:
-            inputs = self.dynamics.input_normalizer(self.transition_dataset.inputs.to(self.device))
+            inputs, _ = self.dynamics.normalized_data(self.transition_dataset)
             rewards = self.transition_dataset.rewards.to(self.device, th.float32)
             self.logger.record_mean("bae/reward_model_loss", self.reward_model.fit(inputs, rewards, self.model_train_steps))
-        self.timings["fit"] += time.perf_counter() - start
 
     def _imagined_reward_fn(self) -> ImaginedRewardFn | None:
         if self.extrinsic_reward == "none":
@@ -286,27 +319,11 @@ class BAEPPO(PPO):
         coef = self.extrinsic_coef
         return lambda obs, action, next_obs: coef * reward_fn(obs, action, next_obs)  # type: ignore[operator]
 
-    @contextmanager
-    def _planning_settings(self, buffer: RolloutBuffer) -> Iterator[None]:
-        """Let PPO's own ``train`` run on the imagined batch, with no entropy bonus (appendix C.2.1)."""
-        saved = (self.rollout_buffer, self.n_epochs, self.batch_size, self.ent_coef)
-        batch = buffer.buffer_size * buffer.n_envs
-        self.rollout_buffer, self.n_epochs, self.ent_coef = buffer, self.planning_epochs, 0.0
-        self.batch_size = min(self.planning_batch_size or max(2, batch // 4), batch)
-        try:
-            yield
-        finally:
-            self.rollout_buffer, self.n_epochs, self.batch_size, self.ent_coef = saved
-
-    def plan(self) -> None:
-        """One planning phase from the current real state(s): fit, imagine, update the policy on the imagined batch."""
-        self._fit_models()
-
-        start = time.perf_counter()
+    def _imagine(self) -> tuple[RolloutBuffer, ImaginationStats]:
         horizon = self.current_horizon()
         buffer = self._imagined_buffer(horizon)
         start_obs = obs_as_tensor(self._last_obs, self.device).float().repeat_interleave(self.n_imagined, dim=0)  # type: ignore[arg-type]
-        low, high = self._imagined_obs_bounds()
+        low, high = self.imagined_obs_bounds()
         stats = imagine(
             self.policy,
             self.dynamics,
@@ -321,29 +338,122 @@ class BAEPPO(PPO):
             real_step=self.num_timesteps,
             aleatoric=self.imagined_sampling == "predictive",
         )
-        self.timings["imagine"] += time.perf_counter() - start
+        self._last_imagined_buffer = buffer
+        return buffer, stats
 
-        start = time.perf_counter()
-        with self._planning_settings(buffer):
-            super().train()
-        self.timings["update"] += time.perf_counter() - start
-        if not all(bool(th.isfinite(p).all()) for p in self.policy.parameters()):
+    def _planning_update(self, buffer: RolloutBuffer) -> None:
+        """
+        PPO's clipped update on the imagined batch, with no entropy bonus (appendix C.2.1). Same losses, clip
+        ranges, value coefficient, gradient clipping, ``target_kl`` and optimiser as SB3's ``PPO.train``; its
+        own epochs and minibatch size, and its own logs (``bae/*``), so planning and real updates stay apart.
+        """
+        policy = self.policy
+        policy.set_training_mode(True)
+        progress = self._current_progress_remaining
+        learning_rate = self.lr_schedule(progress)
+        update_learning_rate(policy.optimizer, learning_rate)
+        clip_range = self.clip_range(progress)  # type: ignore[operator]
+        clip_range_vf = self.clip_range_vf(progress) if self.clip_range_vf is not None else None  # type: ignore[operator]
+
+        n = buffer.buffer_size * buffer.n_envs
+        obs = th.as_tensor(buffer.observations.reshape(n, -1), device=self.device)
+        actions = th.as_tensor(buffer.actions.reshape(n, -1), device=self.device)
+        if isinstance(self.action_space, spaces.Discrete):
+            actions = actions.long().flatten()
+        old_values, old_log_prob, advantages, returns = (
+            th.as_tensor(array.reshape(n), device=self.device)
+            for array in (buffer.values, buffer.log_probs, buffer.advantages, buffer.returns)
+        )
+        batch_size = min(self.planning_batch_size or max(2, n // 4), n)
+        policy_losses, value_losses, clip_fractions, approx_kls = [], [], [], []
+        for _ in range(self.planning_epochs):
+            stop = False
+            for index in th.randperm(n, device=self.device).split(batch_size):
+                log_prob, values = log_prob_and_values(policy, obs[index], actions[index])
+                advantage = advantages[index]
+                if self.normalize_advantage and len(index) > 1:
+                    advantage = (advantage - advantage.mean()) / (advantage.std() + 1e-8)
+                log_ratio = log_prob - old_log_prob[index]
+                ratio = th.exp(log_ratio)
+                policy_loss = -th.min(advantage * ratio, advantage * th.clamp(ratio, 1 - clip_range, 1 + clip_range)).mean()
+                if clip_range_vf is not None:
+                    old = old_values[index]
+                    values = old + th.clamp(values - old, -clip_range_vf, clip_range_vf)
+                value_loss = F.mse_loss(returns[index], values)
+                with th.no_grad():
+                    approx_kl = th.mean(ratio - 1 - log_ratio)
+                    clip_fractions.append(th.mean((th.abs(ratio - 1) > clip_range).float()))
+                policy_losses.append(policy_loss.detach())
+                value_losses.append(value_loss.detach())
+                approx_kls.append(approx_kl)
+                if self.target_kl is not None and float(approx_kl) > 1.5 * self.target_kl:
+                    stop = True
+                    break
+                policy.optimizer.zero_grad()
+                (policy_loss + self.vf_coef * value_loss).backward()
+                th.nn.utils.clip_grad_norm_(policy.parameters(), self.max_grad_norm)
+                policy.optimizer.step()
+            self.n_planning_updates += 1
+            if stop:
+                break
+        policy.set_training_mode(False)
+
+        self.logger.record_mean("bae/policy_loss", float(th.stack(policy_losses).mean()))
+        self.logger.record_mean("bae/value_loss", float(th.stack(value_losses).mean()))
+        self.logger.record_mean("bae/approx_kl", float(th.stack(approx_kls).mean()))
+        self.logger.record_mean("bae/clip_fraction", float(th.stack(clip_fractions).mean()))
+        self.logger.record("bae/learning_rate", learning_rate)
+        self.logger.record("bae/n_planning_updates", self.n_planning_updates, exclude="tensorboard")
+        if not all(bool(th.isfinite(p).all()) for p in policy.parameters()):
             raise RuntimeError(
                 f"The policy has non-finite parameters after the planning update at real step {self.num_timesteps}."
             )
 
+    def plan(self) -> None:
+        """
+        One planning phase from the current real state(s), Algorithm 1's inner loop: fit the dynamics model on
+        every real transition so far, imagine K x J transitions with the current policy, reward them with the
+        information gain, and update the policy with PPO on that imagined batch.
+        """
+        start = time.perf_counter()
+        self._fit_models()
+        fitted = time.perf_counter()
+        buffer, stats = self._imagine()
+        imagined = time.perf_counter()
+        self._planning_update(buffer)
+        updated = time.perf_counter()
+        for phase, seconds in (("fit", fitted - start), ("imagine", imagined - fitted), ("update", updated - imagined)):
+            self.timings[phase] += seconds
+
         self.logger.record_mean("bae/eig_mean", stats.eig_mean)
-        self.logger.record("bae/eig_max", stats.eig_max)
+        # The mean over plans of each plan's largest gain, so it never falls below ``eig_mean``.
+        self.logger.record_mean("bae/eig_max", stats.eig_max)
         self.logger.record_mean("bae/imagined_return", stats.imagined_return)
-        self.logger.record("bae/horizon", horizon)
+        self.logger.record("bae/horizon", buffer.buffer_size)
         for phase, seconds in self.timings.items():
             self.logger.record(f"bae/time_{phase}_s", seconds)
 
     # ----------------------------------------------------------------------------------------------------------
     # The real rollout: warm-up, plan, act, store
 
-    def _random_actions(self) -> np.ndarray:
-        return np.array([self.action_space.sample() for _ in range(self.n_envs)])
+    def _warming_up(self) -> bool:
+        assert self.transition_dataset is not None
+        return self.num_timesteps < self.learning_starts or len(self.transition_dataset) == 0
+
+    def _plans_now(self) -> bool:
+        """Plan before this real step: after the warm-up, before every ``plan_freq``-th vectorised step."""
+        return not self._warming_up() and (self.num_timesteps - self.learning_starts) // self.n_envs % self.plan_freq == 0
+
+    def _real_actions(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """``(actions, values, log_probs)`` of the next real step: the policy's, or uniform during the warm-up."""
+        actions, values, log_probs = self.policy(obs)
+        if self._warming_up():
+            random_actions = np.array([self.action_space.sample() for _ in range(self.n_envs)])
+            if isinstance(self.action_space, spaces.Box) and self.policy.squash_output:
+                random_actions = self.policy.scale_action(random_actions)
+            actions = th.as_tensor(random_actions, device=self.device).reshape(actions.shape)
+            values, log_probs, _ = self.policy.evaluate_actions(obs, actions)
+        return actions, values, log_probs
 
     def collect_rollouts(
         self,
@@ -355,10 +465,9 @@ class BAEPPO(PPO):
         """
         Take up to ``n_rollout_steps`` real steps (never past ``total_timesteps``), planning in imagination
         before every ``plan_freq``-th step after the warm-up. Only real steps reach the callback and the
-        episode statistics.
+        episode statistics; with ``real_update`` they also fill ``rollout_buffer`` for PPO's own update.
         """
         assert self._last_obs is not None, "No previous observation was provided"
-        assert self.transition_dataset is not None
         self.policy.set_training_mode(False)
         n_steps = 0
         rollout_buffer.reset()
@@ -368,53 +477,27 @@ class BAEPPO(PPO):
 
         while n_steps < n_rollout_steps and self.num_timesteps < self._total_timesteps:
             self._update_current_progress_remaining(self.num_timesteps, self._total_timesteps)
-            warming_up = self.num_timesteps < self.learning_starts or len(self.transition_dataset) == 0
-            if not warming_up and (self.num_timesteps - self.learning_starts) // self.n_envs % self.plan_freq == 0:
+            if self._plans_now():
                 self.plan()
-                self.policy.set_training_mode(False)
 
             if self.use_sde and self.sde_sample_freq > 0 and n_steps % self.sde_sample_freq == 0:
                 self.policy.reset_noise(env.num_envs)
             with th.no_grad():
                 obs_tensor = obs_as_tensor(self._last_obs, self.device)  # type: ignore[arg-type]
-                actions_t, values, log_probs = self.policy(obs_tensor)
-                if warming_up:
-                    random_actions = self._random_actions()
-                    actions_t = th.as_tensor(random_actions, device=self.device).reshape(actions_t.shape)
-                    _, log_probs, _ = self.policy.evaluate_actions(obs_tensor, actions_t)
-            actions = actions_t.cpu().numpy()
-            clipped_actions = actions
-            if isinstance(self.action_space, spaces.Box):
-                if self.policy.squash_output:
-                    clipped_actions = self.policy.unscale_action(clipped_actions)
-                else:
-                    clipped_actions = np.clip(actions, self.action_space.low, self.action_space.high)
-
-            new_obs, rewards, dones, infos = env.step(clipped_actions)
+                actions_t, values, log_probs = self._real_actions(obs_tensor)
+                env_actions = to_env_actions(self.policy, actions_t).cpu().numpy()
+            new_obs, rewards, dones, infos = env.step(env_actions)
             self.num_timesteps += env.num_envs
+            self._check_observations(new_obs, dones, infos)
 
             callback.update_locals(locals())
             if not callback.on_step():
                 return False
             self._update_info_buffer(infos, dones)
             n_steps += 1
-
-            self._store_transitions(clipped_actions, new_obs, rewards, dones, infos)
-
-            if isinstance(self.action_space, spaces.Discrete):
-                actions = actions.reshape(-1, 1)
-            for idx, done in enumerate(dones):
-                if (
-                    done
-                    and infos[idx].get("terminal_observation") is not None
-                    and infos[idx].get("TimeLimit.truncated", False)
-                ):
-                    terminal_obs = self.policy.obs_to_tensor(infos[idx]["terminal_observation"])[0]
-                    with th.no_grad():
-                        terminal_value = self.policy.predict_values(terminal_obs)[0]  # type: ignore[arg-type]
-                    rewards[idx] += self.gamma * terminal_value
+            self._store_transitions(env_actions, new_obs, rewards, dones, infos)
             if self.real_update:
-                rollout_buffer.add(self._last_obs, actions, rewards, self._last_episode_starts, values, log_probs)  # type: ignore[arg-type]
+                self._add_to_rollout(rollout_buffer, actions_t.cpu().numpy(), rewards, dones, infos, values, log_probs)
             self._last_obs = new_obs  # type: ignore[assignment]
             self._last_episode_starts = dones
 
@@ -426,20 +509,53 @@ class BAEPPO(PPO):
         callback.on_rollout_end()
         return True
 
+    def _check_observations(self, new_obs: np.ndarray, dones: np.ndarray, infos: list[dict]) -> None:
+        """Name the real step and the environment when it returns NaN or inf, before anything stores it."""
+        for idx in range(len(dones)):
+            terminal = infos[idx].get(TERMINAL_OBSERVATION) if dones[idx] else None
+            for name, value in (("observation", new_obs[idx]), ("terminal observation", terminal)):
+                if value is not None and not np.all(np.isfinite(value)):
+                    raise ValueError(
+                        f"The environment returned a non-finite {name} at real step {self.num_timesteps} "
+                        f"(env index {idx}): {value}. BAEPPO's dynamics model cannot learn from NaN or inf states."
+                    )
+
     def _store_transitions(
-        self, actions: np.ndarray, new_obs: np.ndarray, rewards: np.ndarray, dones: np.ndarray, infos: list[dict]
+        self, env_actions: np.ndarray, new_obs: np.ndarray, rewards: np.ndarray, dones: np.ndarray, infos: list[dict]
     ) -> None:
         """Add the real transitions to the dynamics dataset (the true next state, also at episode ends)."""
         assert self.transition_dataset is not None
         next_obs = np.array(new_obs, copy=True)
         for idx, done in enumerate(dones):
-            if done and infos[idx].get("terminal_observation") is not None:
-                next_obs[idx] = infos[idx]["terminal_observation"]
-        extrinsic = np.array([info.get("extrinsic_reward", reward) for info, reward in zip(infos, rewards)], dtype=np.float64)
-        self.transition_dataset.add(self._last_obs, actions, next_obs, rewards=extrinsic)  # type: ignore[arg-type]
+            if done and infos[idx].get(TERMINAL_OBSERVATION) is not None:
+                next_obs[idx] = infos[idx][TERMINAL_OBSERVATION]
+        extrinsic = np.array([info.get(EXTRINSIC_REWARD, reward) for info, reward in zip(infos, rewards)], dtype=np.float64)
+        self.transition_dataset.add(self._last_obs, env_actions, next_obs, rewards=extrinsic)  # type: ignore[arg-type]
+
+    def _add_to_rollout(
+        self,
+        rollout_buffer: RolloutBuffer,
+        actions: np.ndarray,
+        rewards: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict],
+        values: th.Tensor,
+        log_probs: th.Tensor,
+    ) -> None:
+        """One real step into SB3's rollout buffer, as ``PPO.collect_rollouts`` adds it (time-limit bootstrap)."""
+        rewards = np.array(rewards, dtype=np.float32, copy=True)
+        for idx, done in enumerate(dones):
+            terminal = infos[idx].get(TERMINAL_OBSERVATION)
+            if done and terminal is not None and infos[idx].get(TIME_LIMIT_TRUNCATED, False):
+                with th.no_grad():
+                    terminal_value = self.policy.predict_values(self.policy.obs_to_tensor(terminal)[0])[0]  # type: ignore[arg-type]
+                rewards[idx] += self.gamma * float(terminal_value)
+        if isinstance(self.action_space, spaces.Discrete):
+            actions = actions.reshape(-1, 1)
+        rollout_buffer.add(self._last_obs, actions, rewards, self._last_episode_starts, values, log_probs)  # type: ignore[arg-type]
 
     def train(self) -> None:
-        """PPO update on the real rollout (extrinsic rewards), when ``real_update`` is set and the rollout is full."""
+        """PPO's own update on the real rollout (extrinsic rewards, ``train/*`` logs), when ``real_update`` is set."""
         if self.real_update and self.rollout_buffer.full:
             super().train()
 
@@ -452,9 +568,10 @@ class BAEPPO(PPO):
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfBAEPPO:
-        if total_timesteps <= self.learning_starts:
+        final_step = total_timesteps if reset_num_timesteps else self.num_timesteps + total_timesteps
+        if final_step <= self.learning_starts:
             warnings.warn(
-                f"learning_starts={self.learning_starts} >= total_timesteps={total_timesteps}: "
+                f"learning_starts={self.learning_starts} >= the last step of this run ({final_step}): "
                 "every step will be random and BAEPPO will never plan.",
                 UserWarning,
             )
@@ -477,10 +594,42 @@ class BAEPPO(PPO):
     # Save / load
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "dynamics", "reward_model", "_imagined_buffers", "_space_low", "_space_high"]
+        return [*super()._excluded_save_params(), "dynamics", "reward_model", "_imagined_buffers", "_last_imagined_buffer"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts = ["policy", "policy.optimizer", "dynamics", "dynamics.optimizer"]
         if self.reward_model is not None:
             state_dicts += ["reward_model", "reward_model.optimizer"]
         return state_dicts, []
+
+
+def _is_whole(value: Any) -> bool:
+    return isinstance(value, (int, np.integer)) or (isinstance(value, float) and value.is_integer())
+
+
+def _check_arguments(**arguments: Any) -> None:
+    """A ``ValueError`` naming the first of BAEPPO's own arguments that is out of range."""
+    horizon = arguments["horizon"]
+    if not callable(horizon) and (not _is_whole(horizon) or horizon < 1):
+        raise ValueError(f"horizon must be a whole number >= 1 or a schedule, got {horizon!r}")
+    for name, low in (
+        ("n_imagined", 1),
+        ("plan_freq", 1),
+        ("planning_epochs", 1),
+        ("learning_starts", 0),
+        ("model_train_steps", 0),
+    ):
+        value = arguments[name]
+        if not _is_whole(value) or value < low:
+            raise ValueError(f"{name} must be a whole number >= {low}, got {value!r}")
+    batch = arguments["planning_batch_size"]
+    if batch is not None and (not _is_whole(batch) or batch < 2):
+        raise ValueError(f"planning_batch_size must be a whole number >= 2 or None, got {batch!r}")
+    for name in ("eig_coef", "extrinsic_coef", "imagined_obs_margin", "imagined_reward_bound"):
+        value = arguments[name]
+        if not isinstance(value, (int, float, np.number)) or not math.isfinite(float(value)):
+            raise ValueError(f"{name} must be a finite number, got {value!r}")
+    if arguments["imagined_obs_margin"] < 0:
+        raise ValueError(f"imagined_obs_margin must be >= 0, got {arguments['imagined_obs_margin']}")
+    if arguments["imagined_reward_bound"] <= 0:
+        raise ValueError(f"imagined_reward_bound must be > 0, got {arguments['imagined_reward_bound']}")

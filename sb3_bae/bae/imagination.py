@@ -2,6 +2,10 @@
 
 Each column of the buffer is one imagined trajectory (``n_imagined`` per real env), so SB3's GAE never mixes
 trajectories, and the value of the state reached at the horizon bootstraps each return.
+
+The loop keeps everything on torch tensors: one action draw and one dynamics step per imagined step, written
+into preallocated ``(horizon, n_trajectories, ...)`` tensors. Values and log-probabilities, which the next
+state does not depend on, are computed afterwards in one batched pass, and the buffer is filled once.
 """
 
 from collections.abc import Callable
@@ -13,6 +17,7 @@ from gymnasium import spaces
 from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.policies import ActorCriticPolicy
 
+from sb3_bae.bae.policies import log_prob_and_values, sample_actions, to_env_actions
 from sb3_bae.dynamics.base import DynamicsModel
 
 __all__ = ["ImaginationStats", "ImaginedRewardFn", "NonFiniteImaginationError", "TerminationFn", "imagine"]
@@ -43,6 +48,10 @@ class ImaginationStats:
     n_transitions: int
 
 
+def _first_false(flags: th.Tensor) -> int:
+    return int(th.nonzero(~flags)[0, 0])
+
+
 def imagine(
     policy: ActorCriticPolicy,
     dynamics: DynamicsModel,
@@ -60,12 +69,13 @@ def imagine(
     """
     Fill ``buffer`` with ``buffer.n_envs`` imagined trajectories of ``buffer.buffer_size`` steps.
 
-    All trajectories advance together: one policy forward pass and one dynamics prediction per imagined step.
+    All trajectories advance together: one action draw and one dynamics prediction per imagined step.
     Actions come from the current policy, next states are draws from the posterior predictive, and each
     transition is rewarded ``eig_coef * EIG(s, a) + reward_fn(s, a, s')``. A trajectory that
     ``termination_fn`` ends restarts from its real start state (marked as an episode start, so GAE stops
     there). Imagined states are clipped to ``[obs_low, obs_high]`` and rewards to ``+-reward_bound`` so a policy
-    cannot exploit an untrained model's extrapolation; a NaN or inf that appears anyway raises.
+    cannot exploit an untrained model's extrapolation; a NaN or inf that appears anyway raises, naming the
+    first imagined step it appeared at.
 
     :param policy: the actor-critic whose actions and values are used
     :param dynamics: the fitted dynamics model
@@ -86,68 +96,73 @@ def imagine(
     if start_obs.shape[0] != n_trajectories:
         raise ValueError(f"start_obs has {start_obs.shape[0]} rows but the buffer has {n_trajectories} columns")
     device = policy.device
-    discrete = isinstance(buffer.action_space, spaces.Discrete)
-    action_space = buffer.action_space
     buffer.reset()
     policy.set_training_mode(False)
 
-    action_low = action_high = None
-    if isinstance(action_space, spaces.Box):
-        action_low = th.as_tensor(action_space.low, device=device)
-        action_high = th.as_tensor(action_space.high, device=device)
-    obs = start_obs.to(device=device, dtype=th.float32)
-    episode_starts = np.ones(n_trajectories, dtype=np.float32)
-    eig_sum, eig_max, reward_sum = 0.0, 0.0, th.zeros(n_trajectories, device=device)
+    start_obs = start_obs.to(device=device, dtype=th.float32)
+    obs_low, obs_high = obs_low.to(device, th.float32), obs_high.to(device, th.float32)
+    states = th.empty((horizon, *start_obs.shape), device=device)
+    actions_seen: list[th.Tensor] = []
+    rewards = th.empty((horizon, n_trajectories), device=device)
+    information_gain = th.empty((horizon, n_trajectories), device=device)
+    model_finite = th.empty(horizon, dtype=th.bool, device=device)
+    episode_starts = th.zeros((horizon, n_trajectories), device=device)
+    episode_starts[0] = 1.0
     terminated = th.zeros(n_trajectories, dtype=th.bool, device=device)
+    obs = start_obs
     with th.no_grad(), dynamics.frozen():
         for step in range(horizon):
-            actions, values, log_probs = policy(obs)
-            model_actions = actions
-            if action_low is not None and policy.squash_output:
-                # torch version of ``policy.unscale_action``: from [-1, 1] to the action bounds
-                model_actions = action_low + 0.5 * (actions + 1.0) * (action_high - action_low)
-            elif action_low is not None:
-                model_actions = actions.clamp(action_low, action_high)
-            next_obs, information_gain = dynamics.step(
-                obs.to(dynamics.device), model_actions.to(dynamics.device), aleatoric=aleatoric
-            )
-            next_obs, information_gain = next_obs.to(device, th.float32), information_gain.to(device, th.float32)
-            if not (bool(th.isfinite(next_obs).all()) and bool(th.isfinite(information_gain).all())):
-                raise NonFiniteImaginationError(
-                    f"The dynamics model produced NaN/inf at imagined step {step} of real step {real_step}: "
-                    "the model has diverged (check its training loss and inputs)."
-                )
+            states[step] = obs
+            actions = sample_actions(policy, obs)
+            model_actions = to_env_actions(policy, actions)
+            next_obs, gain = dynamics.step(obs.to(dynamics.device), model_actions.to(dynamics.device), aleatoric=aleatoric)
+            next_obs, gain = next_obs.to(device, th.float32), gain.to(device, th.float32)
+            # Checked once after the loop: a per-step check would synchronise at every step.
+            model_finite[step] = th.isfinite(next_obs).all() & th.isfinite(gain).all()
             next_obs = th.maximum(th.minimum(next_obs, obs_high), obs_low)
-            rewards = eig_coef * information_gain
+            reward = eig_coef * gain
             if reward_fn is not None:
-                rewards = rewards + reward_fn(obs, model_actions, next_obs).to(device, th.float32).reshape(-1)
-            if not bool(th.isfinite(rewards).all()):
-                raise NonFiniteImaginationError(
-                    f"Non-finite imagined reward at imagined step {step} of real step {real_step}."
-                )
-            rewards = rewards.clamp(-reward_bound, reward_bound)
-            terminated = (
-                termination_fn(obs, model_actions, next_obs).to(device).reshape(-1).bool()
-                if termination_fn is not None
-                else th.zeros_like(terminated)
-            )
-            stored_actions = actions.cpu().numpy()
-            if discrete:
-                stored_actions = stored_actions.reshape(-1, 1)
-            buffer.add(obs.cpu().numpy(), stored_actions, rewards.cpu().numpy(), episode_starts, values, log_probs)
+                reward = reward + reward_fn(obs, model_actions, next_obs).to(device, th.float32).reshape(-1)
+            actions_seen.append(actions)
+            rewards[step] = reward
+            information_gain[step] = gain
+            if termination_fn is not None:
+                terminated = termination_fn(obs, model_actions, next_obs).to(device).reshape(-1).bool()
+                if step + 1 < horizon:
+                    episode_starts[step + 1] = terminated.float()
+                next_obs = th.where(terminated.unsqueeze(-1), start_obs, next_obs)
+            obs = next_obs
 
-            eig_sum += float(information_gain.sum())
-            eig_max = max(eig_max, float(information_gain.max()))
-            reward_sum += rewards
-            episode_starts = terminated.cpu().numpy().astype(np.float32)
-            obs = th.where(terminated.unsqueeze(-1), start_obs.to(device, th.float32), next_obs)
+        if not bool(model_finite.all()):
+            raise NonFiniteImaginationError(
+                f"The dynamics model produced NaN/inf at imagined step {_first_false(model_finite)} of real step "
+                f"{real_step}: the model has diverged (check its training loss and inputs)."
+            )
+        rewards_finite = th.isfinite(rewards).all(dim=1)
+        if not bool(rewards_finite.all()):
+            raise NonFiniteImaginationError(
+                f"Non-finite imagined reward at imagined step {_first_false(rewards_finite)} of real step {real_step}."
+            )
+        rewards = rewards.clamp(-reward_bound, reward_bound)
+        flat_actions = th.cat(actions_seen)
+        log_probs, values = log_prob_and_values(policy, states.reshape(horizon * n_trajectories, -1), flat_actions)
         last_values = policy.predict_values(obs)
+
+    discrete = isinstance(buffer.action_space, spaces.Discrete)
+    buffer.observations[:] = states.cpu().numpy().reshape(buffer.observations.shape)
+    stored_actions = flat_actions.cpu().numpy()
+    buffer.actions[:] = (stored_actions.reshape(-1, 1) if discrete else stored_actions).reshape(buffer.actions.shape)
+    buffer.rewards[:] = rewards.cpu().numpy()
+    buffer.episode_starts[:] = episode_starts.cpu().numpy()
+    buffer.values[:] = values.reshape(horizon, n_trajectories).cpu().numpy()
+    buffer.log_probs[:] = log_probs.reshape(horizon, n_trajectories).cpu().numpy()
+    buffer.pos, buffer.full = horizon, True
     # A trajectory that terminated on its last step must not bootstrap from the restart state's value.
-    buffer.compute_returns_and_advantage(last_values=last_values, dones=terminated.cpu().numpy())
+    buffer.compute_returns_and_advantage(last_values=last_values, dones=terminated.cpu().numpy().astype(np.float32))
     n_transitions = horizon * n_trajectories
     return ImaginationStats(
-        eig_mean=eig_sum / n_transitions,
-        eig_max=eig_max,
-        imagined_return=float(reward_sum.mean()),
+        eig_mean=float(information_gain.mean()),
+        eig_max=float(information_gain.max()),
+        imagined_return=float(rewards.sum(0).mean()),
         n_transitions=n_transitions,
     )

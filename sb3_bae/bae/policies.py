@@ -1,7 +1,93 @@
-"""Policies for BAEPPO: SB3's actor-critic, unchanged (the planning happens in the algorithm)."""
+"""Policies for BAEPPO: SB3's actor-critic, and the lean batched calls the planning loop makes with it.
 
+The imagination loop and the planning update call the policy thousands of times per real step on small
+batches. For categorical and diagonal-Gaussian action distributions the functions below compute what
+``forward`` / ``evaluate_actions`` compute, straight from the network outputs, without building torch
+``Distribution`` objects (whose construction and argument checks cost more than the small networks).
+Other distributions (gSDE, squashed Gaussians, multi-categorical, Bernoulli) take SB3's own path.
+"""
+
+import math
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.distributions import CategoricalDistribution, DiagGaussianDistribution
 from stable_baselines3.common.policies import ActorCriticPolicy
 
-__all__ = ["MlpPolicy"]
+__all__ = ["MlpPolicy", "log_prob_and_values", "sample_actions", "to_env_actions"]
 
 MlpPolicy = ActorCriticPolicy
+
+
+def _has_lean_path(policy: ActorCriticPolicy) -> bool:
+    gaussian = isinstance(policy.action_dist, DiagGaussianDistribution) and not policy.squash_output
+    return gaussian or isinstance(policy.action_dist, CategoricalDistribution)
+
+
+def sample_actions(policy: ActorCriticPolicy, obs: th.Tensor) -> th.Tensor:
+    """
+    Actions drawn from the policy as ``policy.forward`` draws them (without values or log-probabilities).
+
+    :param policy: the actor-critic
+    :param obs: ``(batch, obs_dim)``
+    :return: ``(batch,)`` integers for ``Discrete``, ``(batch, act_dim)`` for ``Box``, in policy units
+    """
+    if not _has_lean_path(policy):
+        return policy.get_distribution(obs).get_actions()
+    features = policy.extract_features(obs, policy.pi_features_extractor)
+    output = policy.action_net(policy.mlp_extractor.forward_actor(features))
+    if isinstance(policy.action_dist, CategoricalDistribution):
+        # Gumbel-max: a categorical draw from the logits in a few element-wise operations.
+        uniform = th.rand_like(output).clamp_min(th.finfo(output.dtype).tiny)
+        return (output - (-uniform.log()).log()).argmax(dim=-1)
+    return output + policy.log_std.exp() * th.randn_like(output)
+
+
+def log_prob_and_values(policy: ActorCriticPolicy, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    """
+    Log-probabilities of ``actions`` and the state values, as ``policy.evaluate_actions`` (without the entropy).
+
+    :param policy: the actor-critic
+    :param obs: ``(batch, obs_dim)``
+    :param actions: ``(batch,)`` or ``(batch, 1)`` integers for ``Discrete``, ``(batch, act_dim)`` for ``Box``
+    :return: ``(log_prob (batch,), values (batch,))``
+    """
+    if not _has_lean_path(policy):
+        if isinstance(policy.action_space, spaces.Discrete):
+            actions = actions.long().flatten()
+        values, log_prob, _ = policy.evaluate_actions(obs, actions)
+        return log_prob, values.flatten()
+    features = policy.extract_features(obs)
+    if policy.share_features_extractor:
+        latent_pi, latent_vf = policy.mlp_extractor(features)
+    else:
+        latent_pi = policy.mlp_extractor.forward_actor(features[0])
+        latent_vf = policy.mlp_extractor.forward_critic(features[1])
+    output = policy.action_net(latent_pi)
+    values = policy.value_net(latent_vf).flatten()
+    if isinstance(policy.action_dist, CategoricalDistribution):
+        log_prob = th.log_softmax(output, dim=-1).gather(-1, actions.long().reshape(-1, 1)).squeeze(-1)
+        return log_prob, values
+    log_std = policy.log_std
+    z = (actions.reshape(output.shape) - output) * th.exp(-log_std)
+    return (-0.5 * z.pow(2) - log_std - 0.5 * math.log(2.0 * math.pi)).sum(-1), values
+
+
+def to_env_actions(policy: ActorCriticPolicy, actions: th.Tensor) -> th.Tensor:
+    """
+    Policy actions in the environment's units, as SB3's ``collect_rollouts`` sends them to the env: a squashed
+    policy's ``[-1, 1]`` rescaled to the ``Box`` bounds, any other ``Box`` action clipped to them, ``Discrete``
+    actions unchanged. The one place BAEPPO maps actions, for real steps and imagined ones alike.
+
+    :param policy: the actor-critic (its ``action_space`` gives the bounds)
+    :param actions: a batch of policy actions
+    :return: the same batch in env units
+    """
+    space = policy.action_space
+    if not isinstance(space, spaces.Box):
+        return actions
+    low = th.as_tensor(space.low, dtype=actions.dtype, device=actions.device)
+    high = th.as_tensor(space.high, dtype=actions.dtype, device=actions.device)
+    if policy.squash_output:
+        return low + 0.5 * (actions + 1.0) * (high - low)
+    return th.maximum(th.minimum(actions, high), low)

@@ -58,6 +58,8 @@ class DynamicsModel(nn.Module, ABC):
         self.input_normalizer = Normalizer(self.input_dim)
         self.target_normalizer = Normalizer(self.obs_dim)
         self.optimizer: th.optim.Optimizer | None = None
+        # Inside ``frozen()``: inputs come from the planning loop, whose outputs are checked instead.
+        self._is_frozen = False
 
     def _build_optimizer(self) -> None:
         # Parameters a subclass keeps fixed (``requires_grad=False``) stay out of the optimiser.
@@ -78,18 +80,51 @@ class DynamicsModel(nn.Module, ABC):
         """A dataset with this model's spaces."""
         return TransitionDataset(self.observation_space, self.action_space, capacity=capacity)
 
+    def _encode(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        # Unchecked: the imagination loop's hot path, whose outputs are checked instead.
+        inputs = th.cat([obs, self.action_encoder(actions, self.dtype)], dim=-1)
+        return self.input_normalizer(inputs)
+
     def encode(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
         """Normalised model inputs ``(batch, input_dim)`` for raw observations and actions."""
         obs = th.as_tensor(obs, device=self.device).reshape(-1, self.obs_dim).to(self.dtype)
         actions = th.as_tensor(actions, device=self.device)
         check_finite("observations", obs)
         check_finite("actions", actions.to(self.dtype))
-        inputs = th.cat([obs, self.action_encoder(actions, self.dtype)], dim=-1)
-        return self.input_normalizer(inputs)
+        return self._encode(obs, actions)
+
+    def _prepare(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """``(obs, normalised inputs)`` for a prediction: checked, except inside ``frozen()``."""
+        obs = th.as_tensor(obs, device=self.device).reshape(-1, self.obs_dim).to(self.dtype)
+        if self._is_frozen:
+            return obs, self._encode(obs, th.as_tensor(actions, device=self.device))
+        return obs, self.encode(obs, actions)
+
+    def normalized_data(self, dataset: TransitionDataset) -> tuple[th.Tensor, th.Tensor]:
+        """
+        The dataset as this model sees it: normalised inputs ``[s, enc(a)]`` and targets ``s' - s``, with the
+        statistics of its last ``fit``.
+
+        :param dataset: real transitions
+        :return: ``(inputs (n, input_dim), targets (n, obs_dim))``
+        """
+        obs = dataset.observations.to(self.device, self.dtype)
+        raw_inputs = th.cat([obs, self.action_encoder(dataset.actions.to(self.device), self.dtype)], dim=-1)
+        targets = dataset.next_observations.to(self.device, self.dtype) - obs
+        return self.input_normalizer(raw_inputs), self.target_normalizer(targets)
+
+    def _fit_statistics(self, dataset: TransitionDataset) -> None:
+        obs = dataset.observations.to(self.device, self.dtype)
+        encoded = self.action_encoder(dataset.actions.to(self.device), self.dtype)
+        mask = th.ones(self.input_dim, dtype=th.bool)
+        mask[self.obs_dim :] = self.action_encoder.normalize
+        self.input_normalizer.fit(th.cat([obs, encoded], dim=-1), mask)
+        self.target_normalizer.fit(dataset.next_observations.to(self.device, self.dtype) - obs)
 
     def fit(self, dataset: TransitionDataset, n_steps: int) -> float:
         """
-        Continue training (warm start) on all transitions of ``dataset``.
+        Continue training (warm start) on all transitions of ``dataset``. The input and target statistics
+        are set from the whole dataset first.
 
         :param dataset: the real transitions so far
         :param n_steps: number of gradient steps
@@ -99,10 +134,8 @@ class DynamicsModel(nn.Module, ABC):
             raise ValueError("Cannot fit a dynamics model on an empty dataset.")
         if n_steps < 0:
             raise ValueError(f"n_steps must be non-negative, got {n_steps}")
-        self.input_normalizer.update(dataset.input_rms, dataset.normalize_mask)
-        self.target_normalizer.update(dataset.target_rms)
-        inputs = self.input_normalizer(dataset.inputs.to(self.device, self.dtype))
-        targets = self.target_normalizer(dataset.targets.to(self.device, self.dtype))
+        self._fit_statistics(dataset)
+        inputs, targets = self.normalized_data(dataset)
         self.train()
         try:
             return self._fit_normalized(inputs, targets, n_steps)
@@ -131,12 +164,17 @@ class DynamicsModel(nn.Module, ABC):
         """
         A block of predictions with fixed parameters (the imagination loop): computations that depend on the
         parameters only, such as the Cholesky factor of the inducing covariance or spectrally normalised
-        weights, run once for the whole block instead of at every call. Do not ``fit`` inside it.
+        weights, run once for the whole block instead of at every call, and inputs are not checked for
+        NaN / inf at each call (the caller checks the outputs). Do not ``fit`` inside it.
         """
         with th.no_grad(), ExitStack() as stack:
             for context in self._frozen_contexts():
                 stack.enter_context(context)
-            yield
+            self._is_frozen = True
+            try:
+                yield
+            finally:
+                self._is_frozen = False
 
     @th.no_grad()
     def predict(self, obs: th.Tensor, actions: th.Tensor) -> Prediction:
@@ -147,8 +185,8 @@ class DynamicsModel(nn.Module, ABC):
         :param actions: ``(batch,)`` / ``(batch, 1)`` for Discrete, ``(batch, act_dim)`` for Box
         :return: the prediction, each field ``(batch, obs_dim)``
         """
-        obs = th.as_tensor(obs, device=self.device).reshape(-1, self.obs_dim).to(self.dtype)
-        mean, epistemic_var, aleatoric_var = self._predict_normalized(self.encode(obs, actions))
+        obs, inputs = self._prepare(obs, actions)
+        mean, epistemic_var, aleatoric_var = self._predict_normalized(inputs)
         return self._to_env_units(obs, mean, epistemic_var, aleatoric_var)
 
     @th.no_grad()

@@ -1,8 +1,12 @@
-"""Transition storage and the encodings every dynamics model shares.
+"""Transition storage and the building blocks of the encoding every dynamics model shares.
 
-Models see normalised inputs ``[obs, encoded action]`` and predict the normalised state difference
-``s' - s``. Discrete actions are one-hot encoded (and left unnormalised); Box actions are clipped to bounds.
+The dataset stores raw transitions ``(s, a, s')`` in the agent's units. The dynamics model owns the encoding:
+it turns them into normalised inputs ``[s, enc(a)]`` and normalised targets ``s' - s`` (``ActionEncoder``:
+one-hot for Discrete actions, left unnormalised; Box actions clipped to bounds; ``Normalizer``: the affine
+statistics of the data it was last fitted on).
 """
+
+import math
 
 import numpy as np
 import torch as th
@@ -53,6 +57,8 @@ class ActionEncoder:
             self.dim = int(np.prod(action_space.shape))
             self._low = th.as_tensor(action_space.low, dtype=th.float64)
             self._high = th.as_tensor(action_space.high, dtype=th.float64)
+        # One-hot columns stay as they are: normalising a never-taken action's column would blow it up.
+        self.normalize = not self.discrete
 
     def __call__(self, actions: th.Tensor, dtype: th.dtype = th.float32) -> th.Tensor:
         """
@@ -69,7 +75,7 @@ class ActionEncoder:
 
 class Normalizer(nn.Module):
     """
-    A frozen affine normalisation ``(x - mean) / std``, copied from running statistics when a model fits.
+    A frozen affine normalisation ``(x - mean) / std``, set from the data each time a model fits.
 
     Buffers, so that it travels with the model's ``state_dict``.
 
@@ -86,20 +92,33 @@ class Normalizer(nn.Module):
         self.register_buffer("mean", th.zeros(dim))
         self.register_buffer("std", th.ones(dim))
 
-    def update(self, rms: RunningMeanStd, mask: np.ndarray | None = None) -> None:
+    @th.no_grad()
+    def fit(self, data: th.Tensor, mask: th.Tensor | None = None) -> None:
         """
-        Copy statistics from ``rms``; features where ``mask`` is False stay unnormalised.
+        Set the statistics to the mean and (population) standard deviation of ``data``; features where
+        ``mask`` is False stay unnormalised.
 
-        :param rms: running statistics (SB3's ``RunningMeanStd``)
-        :param mask: boolean array of the features to normalise, all if None
+        :param data: ``(n, dim)``
+        :param mask: boolean ``(dim,)`` of the features to normalise, all if None
         """
-        mean = np.asarray(rms.mean, dtype=np.float64).copy()
-        std = np.sqrt(np.asarray(rms.var, dtype=np.float64)).clip(min=self.min_std)
+        data = data.to(th.float64)
+        mean = data.mean(0)
+        std = data.var(0, unbiased=False).sqrt().clamp_min(self.min_std) if data.shape[0] > 1 else th.ones_like(mean)
         if mask is not None:
-            mean[~mask] = 0.0
-            std[~mask] = 1.0
-        self.mean.copy_(th.as_tensor(mean))
-        self.std.copy_(th.as_tensor(std))
+            mask = mask.to(data.device)
+            mean = th.where(mask, mean, th.zeros_like(mean))
+            std = th.where(mask, std, th.ones_like(std))
+        self.mean.copy_(mean)
+        self.std.copy_(std)
+
+    def update(self, rms: RunningMeanStd) -> None:
+        """
+        Copy the statistics of SB3's ``RunningMeanStd`` (for data seen one batch at a time).
+
+        :param rms: running statistics
+        """
+        self.mean.copy_(th.as_tensor(np.asarray(rms.mean, dtype=np.float64)))
+        self.std.copy_(th.as_tensor(np.sqrt(np.asarray(rms.var, dtype=np.float64))).clamp_min(self.min_std))
 
     def forward(self, x: th.Tensor) -> th.Tensor:
         return (x - self.mean) / self.std
@@ -108,12 +127,18 @@ class Normalizer(nn.Module):
         return x * self.std + self.mean
 
 
+def _as_rows(values: np.ndarray | th.Tensor, width: int, dtype: th.dtype) -> th.Tensor:
+    tensor = values if isinstance(values, th.Tensor) else th.as_tensor(np.asarray(values))
+    return tensor.detach().cpu().reshape(-1, width).to(dtype)
+
+
 class TransitionDataset:
     """
-    Real transitions ``(s, a, s')`` stored as model inputs ``[s, enc(a)]`` and targets ``s' - s``.
+    Real transitions ``(s, a, s')`` and rewards, stored raw, in the agent's units.
 
     Storage grows by doubling, so adding one transition per real step costs amortised O(1) instead of a copy
-    of everything. Running input/target statistics (SB3's ``RunningMeanStd``) are updated on every ``add``.
+    of everything. The dataset also keeps the range of every state seen so far (``obs_low`` / ``obs_high``,
+    starts and next states), which BAEPPO bounds imagination with, updated on every ``add``.
 
     :param observation_space: flat Box observation space
     :param action_space: Discrete or Box action space
@@ -131,48 +156,41 @@ class TransitionDataset:
         check_spaces(observation_space, action_space)
         self.observation_space = observation_space
         self.action_space = action_space
-        self.action_encoder = ActionEncoder(action_space)
         self.obs_dim = int(observation_space.shape[0])
-        self.input_dim = self.obs_dim + self.action_encoder.dim
+        # Discrete actions are stored as one column of (integer-valued) floats.
+        self.action_dim = 1 if isinstance(action_space, spaces.Discrete) else int(np.prod(action_space.shape))
         self.dtype = dtype
-        self._inputs = th.zeros((max(1, capacity), self.input_dim), dtype=dtype)
-        self._targets = th.zeros((max(1, capacity), self.obs_dim), dtype=dtype)
-        self._rewards = th.zeros(max(1, capacity), dtype=dtype)
+        capacity = max(1, capacity)
+        self._observations = th.zeros((capacity, self.obs_dim), dtype=dtype)
+        self._actions = th.zeros((capacity, self.action_dim), dtype=dtype)
+        self._next_observations = th.zeros((capacity, self.obs_dim), dtype=dtype)
+        self._rewards = th.zeros(capacity, dtype=dtype)
         self._size = 0
-        self.input_rms = RunningMeanStd(shape=(self.input_dim,))
-        self.target_rms = RunningMeanStd(shape=(self.obs_dim,))
-        # One-hot columns stay as they are: normalising a never-taken action's column would blow it up.
-        self.normalize_mask = np.ones(self.input_dim, dtype=bool)
-        if self.action_encoder.discrete:
-            self.normalize_mask[self.obs_dim :] = False
+        self.obs_low = th.full((self.obs_dim,), math.inf, dtype=dtype)
+        self.obs_high = th.full((self.obs_dim,), -math.inf, dtype=dtype)
 
     def __len__(self) -> int:
         return self._size
 
     @property
-    def inputs(self) -> th.Tensor:
-        """Raw (unnormalised) model inputs, ``(n, obs_dim + action_dim)``; a view, not a copy."""
-        return self._inputs[: self._size]
+    def observations(self) -> th.Tensor:
+        """States ``s``, ``(n, obs_dim)``; a view, not a copy."""
+        return self._observations[: self._size]
 
     @property
-    def targets(self) -> th.Tensor:
-        """Raw state differences ``s' - s``, ``(n, obs_dim)``; a view, not a copy."""
-        return self._targets[: self._size]
+    def actions(self) -> th.Tensor:
+        """Actions in env units, ``(n, action_dim)`` (``(n, 1)`` indices for Discrete); a view, not a copy."""
+        return self._actions[: self._size]
+
+    @property
+    def next_observations(self) -> th.Tensor:
+        """Next states ``s'``, ``(n, obs_dim)``; a view, not a copy."""
+        return self._next_observations[: self._size]
 
     @property
     def rewards(self) -> th.Tensor:
         """Real extrinsic rewards ``(n,)`` (zeros where none were given); a view, not a copy."""
         return self._rewards[: self._size]
-
-    def encode(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
-        """
-        :param obs: ``(batch, obs_dim)``
-        :param actions: ``(batch,)`` or ``(batch, act_dim)``
-        :return: raw model inputs ``(batch, input_dim)``
-        """
-        obs = th.as_tensor(obs).reshape(-1, self.obs_dim)
-        actions = th.as_tensor(actions)
-        return th.cat([obs.to(self.dtype), self.action_encoder(actions, self.dtype)], dim=-1)
 
     def add(
         self,
@@ -189,53 +207,52 @@ class TransitionDataset:
         :param next_obs: ``(batch, obs_dim)``
         :param rewards: extrinsic rewards ``(batch,)``, for a learned reward model; zeros if None
         """
-        obs_t = th.as_tensor(np.asarray(obs) if not isinstance(obs, th.Tensor) else obs).reshape(-1, self.obs_dim)
-        next_t = th.as_tensor(np.asarray(next_obs) if not isinstance(next_obs, th.Tensor) else next_obs).reshape(
-            -1, self.obs_dim
-        )
-        act_t = th.as_tensor(np.asarray(actions) if not isinstance(actions, th.Tensor) else actions)
-        inputs = self.encode(obs_t, act_t)
-        targets = (next_t - obs_t).to(self.dtype)
-        check_finite("transition inputs", inputs)
-        check_finite("transition targets", targets)
-        n = inputs.shape[0]
+        obs_t = _as_rows(obs, self.obs_dim, self.dtype)
+        next_t = _as_rows(next_obs, self.obs_dim, self.dtype)
+        act_t = _as_rows(actions, self.action_dim, self.dtype)
+        check_finite("transition states", obs_t)
+        check_finite("transition next states", next_t)
+        check_finite("transition actions", act_t)
+        n = obs_t.shape[0]
+        if next_t.shape[0] != n or act_t.shape[0] != n:
+            raise ValueError(f"Got {n} states, {act_t.shape[0]} actions and {next_t.shape[0]} next states.")
         self._reserve(self._size + n)
-        self._inputs[self._size : self._size + n] = inputs
-        self._targets[self._size : self._size + n] = targets
+        rows = slice(self._size, self._size + n)
+        self._observations[rows] = obs_t
+        self._actions[rows] = act_t
+        self._next_observations[rows] = next_t
         if rewards is not None:
-            self._rewards[self._size : self._size + n] = th.as_tensor(np.asarray(rewards, dtype=np.float64)).reshape(n)
+            self._rewards[rows] = th.as_tensor(np.asarray(rewards, dtype=np.float64)).reshape(n).to(self.dtype)
         self._size += n
-        self.input_rms.update(inputs.double().numpy())
-        self.target_rms.update(targets.double().numpy())
+        both = th.cat([obs_t, next_t])
+        self.obs_low = th.minimum(self.obs_low, both.min(0).values)
+        self.obs_high = th.maximum(self.obs_high, both.max(0).values)
+
+    _STORAGE = ("_observations", "_actions", "_next_observations", "_rewards")
 
     def _reserve(self, size: int) -> None:
-        capacity = self._inputs.shape[0]
+        capacity = self._observations.shape[0]
         if size <= capacity:
             return
         while capacity < size:
             capacity *= 2
-        self._inputs = th.cat([self._inputs, self._inputs.new_zeros((capacity - self._inputs.shape[0], self.input_dim))])
-        self._targets = th.cat([self._targets, self._targets.new_zeros((capacity - self._targets.shape[0], self.obs_dim))])
-        self._rewards = th.cat([self._rewards, self._rewards.new_zeros(capacity - self._rewards.shape[0])])
+        for name in self._STORAGE:
+            old = getattr(self, name)
+            setattr(self, name, th.cat([old, old.new_zeros((capacity - old.shape[0], *old.shape[1:]))]))
 
     def state_dict(self) -> dict:
         """Everything needed to rebuild the dataset (used by ``BAEPPO.save``)."""
-        return {
-            "inputs": self.inputs.clone(),
-            "targets": self.targets.clone(),
-            "rewards": self.rewards.clone(),
-            "input_rms": (self.input_rms.mean.copy(), self.input_rms.var.copy(), self.input_rms.count),
-            "target_rms": (self.target_rms.mean.copy(), self.target_rms.var.copy(), self.target_rms.count),
-        }
+        return {name.lstrip("_"): getattr(self, name)[: self._size].clone() for name in self._STORAGE}
 
     def load_state_dict(self, state: dict) -> None:
-        n = state["inputs"].shape[0]
-        self._inputs = th.zeros((max(1, self._inputs.shape[0], n), self.input_dim), dtype=self.dtype)
-        self._targets = th.zeros((self._inputs.shape[0], self.obs_dim), dtype=self.dtype)
-        self._rewards = th.zeros(self._inputs.shape[0], dtype=self.dtype)
-        self._inputs[:n] = state["inputs"]
-        self._targets[:n] = state["targets"]
-        self._rewards[:n] = state["rewards"]
+        n = state["observations"].shape[0]
+        self._size = 0
+        self._reserve(n)
+        for name in self._STORAGE:
+            getattr(self, name)[:n] = state[name.lstrip("_")]
         self._size = n
-        for rms, (mean, var, count) in ((self.input_rms, state["input_rms"]), (self.target_rms, state["target_rms"])):
-            rms.mean, rms.var, rms.count = mean.copy(), var.copy(), count
+        self.obs_low = th.full((self.obs_dim,), math.inf, dtype=self.dtype)
+        self.obs_high = th.full((self.obs_dim,), -math.inf, dtype=self.dtype)
+        if n:
+            both = th.cat([self.observations, self.next_observations])
+            self.obs_low, self.obs_high = both.min(0).values, both.max(0).values

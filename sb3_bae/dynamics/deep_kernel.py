@@ -314,4 +314,4 @@ class DeepKernelDynamics(DynamicsModel):
 
     def _predict_normalized(self, inputs: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         mean, variance = self.head(self.feature_extractor(inputs))
-        return mean.mT, variance.mT, self.head.noise.expand(inputs.shape[0], self.obs_dim)
+        return mean.mT, variance.mT, self.head.noise_variance().expand(inputs.shape[0], self.obs_dim)

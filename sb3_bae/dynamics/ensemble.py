@@ -152,8 +152,8 @@ class EnsembleDynamics(DynamicsModel):
         :param actions: ``(batch,)`` / ``(batch, 1)`` for Discrete, ``(batch, act_dim)`` for Box
         :return: ``(means, variances)``, each ``(n_members, batch, obs_dim)``
         """
-        obs = th.as_tensor(obs, device=self.device).reshape(-1, self.obs_dim).to(self.dtype)
-        means, log_var = self(self.encode(obs, actions))
+        obs, inputs = self._prepare(obs, actions)
+        means, log_var = self(inputs)
         return obs + self.target_normalizer.inverse(means), log_var.exp() * self.target_normalizer.std.pow(2)
 
     @th.no_grad()

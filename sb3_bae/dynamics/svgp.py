@@ -115,11 +115,16 @@ class VariationalGPHead(nn.Module):
         self.register_buffer("initialized", th.tensor(False))
         self._caching = False
         self._cached_factor: th.Tensor | None = None
+        self._frozen_terms: dict[str, th.Tensor] | None = None
 
     @property
     def noise(self) -> th.Tensor:
         """Observation-noise variance per output, ``(n_outputs,)``."""
         return F.softplus(self.raw_noise) + self.min_noise
+
+    def noise_variance(self) -> th.Tensor:
+        """``noise``, precomputed inside ``cached_factor()``."""
+        return self._frozen_terms["noise"] if self._frozen_terms is not None else self.noise
 
     @property
     def variational_scale(self) -> th.Tensor:
@@ -173,14 +178,37 @@ class VariationalGPHead(nn.Module):
     @contextmanager
     def cached_factor(self) -> Iterator[None]:
         """
-        Inside the block ``L = chol(K_zz)`` is computed once and reused by every forward pass, for inference
-        loops (imagination) in which the parameters do not change. Use it under ``torch.no_grad()``.
+        Inside the block everything that depends on the parameters only (``L = chol(K_zz)``, ``S``, the scaled
+        inducing points, the noise) is computed once and every forward pass reuses it, for inference loops
+        (imagination) in which the parameters do not change. Use it under ``torch.no_grad()``.
         """
         self._caching = True
         try:
+            lengthscale = self.kernel.lengthscale
+            scaled_inducing = self.inducing_points / lengthscale
+            self._frozen_terms = {
+                "lengthscale": lengthscale,
+                "scaled_inducing": scaled_inducing,
+                "inducing_sq_norm": scaled_inducing.pow(2).sum(-1, keepdim=True),
+                "outputscale": self.kernel.outputscale[:, None],
+                "factor": self._inducing_factor(),
+                "scale_t": self.variational_scale.mT,
+                "mean": self.variational_mean.unsqueeze(-1),
+                "noise": self.noise,
+            }
             yield
         finally:
-            self._caching, self._cached_factor = False, None
+            self._caching, self._cached_factor, self._frozen_terms = False, None, None
+
+    def _frozen_forward(self, inputs: th.Tensor, terms: dict[str, th.Tensor]) -> tuple[th.Tensor, th.Tensor]:
+        # ``forward`` with the parameter-only terms precomputed: the same operations on the same values.
+        scaled = inputs / terms["lengthscale"]
+        sq_dist = terms["inducing_sq_norm"] + scaled.pow(2).sum(-1).unsqueeze(-2) - 2.0 * terms["scaled_inducing"] @ scaled.mT
+        cross = terms["outputscale"].unsqueeze(-1) * self.kernel.profile(sq_dist.clamp_min(0.0))
+        projection = th.linalg.solve_triangular(terms["factor"], cross, upper=False)
+        mean = (projection * terms["mean"]).sum(-2)
+        variance = terms["outputscale"] - projection.pow(2).sum(-2) + (terms["scale_t"] @ projection).pow(2).sum(-2)
+        return mean, variance.clamp_min(0.0)
 
     def _inducing_factor(self) -> th.Tensor:
         if self._cached_factor is not None:
@@ -203,6 +231,8 @@ class VariationalGPHead(nn.Module):
         :param inputs: ``(batch, input_dim)``
         :return: ``(mean, variance)``, each ``(n_outputs, batch)``
         """
+        if self._frozen_terms is not None:
+            return self._frozen_forward(inputs, self._frozen_terms)
         projection = self._projection(inputs)
         mean = (projection * self.variational_mean.unsqueeze(-1)).sum(-2)
         scaled = self.variational_scale.mT @ projection
@@ -363,4 +393,4 @@ class SVGPDynamics(DynamicsModel):
 
     def _predict_normalized(self, inputs: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         mean, variance = self.head(inputs)
-        return mean.mT, variance.mT, self.head.noise.expand(inputs.shape[0], self.obs_dim)
+        return mean.mT, variance.mT, self.head.noise_variance().expand(inputs.shape[0], self.obs_dim)
