@@ -79,9 +79,9 @@ def test_every_dynamics_model_with_box_actions(name):
     model = BAEPPO("MlpPolicy", "Pendulum-v1", dynamics=name, dynamics_kwargs=TINY_DYNAMICS[name], seed=0, **TINY)
     model.learn(7)
     assert model.num_timesteps == 7
-    buffer = model._imagined_buffers[4]
+    buffer = model.imagined_buffer
     assert (buffer.buffer_size, buffer.n_envs) == (4, 2)
-    assert buffer.actions.shape == (4 * 2, 1)  # flattened by the PPO update that consumed it
+    assert buffer.actions.shape == (4, 2, 1)
     assert np.isfinite(buffer.returns).all()
 
 
@@ -92,7 +92,8 @@ def test_callbacks_and_episode_stats_see_only_real_steps():
     assert counter.calls == 20
     assert counter.seen_timesteps == list(range(1, 21))
     # 16 imagined planning phases ran, each with 8 imagined transitions: none of them counted
-    assert model._n_updates == 16 * TINY["planning_epochs"]
+    assert model.n_planning_updates == 16 * TINY["planning_epochs"]
+    assert model._n_updates == 0  # SB3's counter is for real-rollout updates only
     assert len(model.ep_info_buffer) == 0  # the real episode (T=200) has not ended
 
 
@@ -101,10 +102,10 @@ def test_imagined_buffer_shapes_with_several_envs():
     model = BAEPPO("MlpPolicy", env, dynamics="svgp", dynamics_kwargs={"n_inducing": 8}, seed=0, **{**TINY, "horizon": 5})
     model.learn(12)
     assert model.num_timesteps == 12
-    buffer = model._imagined_buffers[5]
+    buffer = model.imagined_buffer
     assert (buffer.buffer_size, buffer.n_envs) == (5, 2 * 2)  # J rows, K x n_envs trajectory columns
-    assert buffer.observations.shape == (5 * 4, 2)
-    assert buffer.actions.shape == (5 * 4, 1)
+    assert buffer.observations.shape == (5, 4, 2)
+    assert buffer.actions.shape == (5, 4, 1)
     assert buffer.full
 
 
@@ -117,9 +118,17 @@ def test_horizon_schedule():
         seed=0,
         **{**TINY, "horizon": lambda progress: 2 + int(4 * progress)},
     )
-    model.learn(12)
-    assert set(model._imagined_buffers) <= set(range(2, 7))
-    assert len(model._imagined_buffers) >= 2  # the schedule shortened J as training progressed
+    horizons = set()
+
+    class RecordHorizon(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.model.imagined_buffer is not None:
+                horizons.add(self.model.imagined_buffer.buffer_size)
+            return True
+
+    model.learn(12, callback=RecordHorizon())
+    assert horizons <= set(range(2, 7))
+    assert len(horizons) >= 2  # the schedule shortened J as training progressed
 
 
 def _scripted_buffer(n_columns: int, horizon: int, gamma: float = 0.9) -> tuple[RolloutBuffer, gym.Env]:
@@ -180,8 +189,8 @@ def test_huge_model_outputs_are_bounded_not_nan():
     model = BAEPPO("MlpPolicy", env, dynamics=broken, seed=0, **TINY)
     model.learn(10)
     assert all(th.isfinite(p).all() for p in model.policy.parameters())
-    buffer = model._imagined_buffers[4]
-    low, high = model._imagined_obs_bounds()
+    buffer = model.imagined_buffer
+    low, high = model.imagined_obs_bounds()
     assert (buffer.observations <= high.numpy() + 1e-6).all() and (buffer.observations >= low.numpy() - 1e-6).all()
     assert np.abs(buffer.rewards).max() <= model.imagined_reward_bound
 
@@ -203,7 +212,7 @@ def test_same_seed_same_result():
     for _ in range(2):
         model = BAEPPO("MlpPolicy", "sb3_bae/Unichain-v0", dynamics="svgp", dynamics_kwargs={"n_inducing": 8}, seed=3, **TINY)
         model.learn(12)
-        runs.append((_policy_params(model), model.transition_dataset.inputs.clone()))
+        runs.append((_policy_params(model), model.transition_dataset.observations.clone()))
     for a, b in zip(runs[0][0], runs[1][0]):
         np.testing.assert_array_equal(a, b)
     th.testing.assert_close(runs[0][1], runs[1][1], rtol=0, atol=0)
@@ -225,7 +234,9 @@ def test_save_load_round_trip(tmp_path, name):
     np.testing.assert_array_equal(
         model.predict(obs.numpy(), deterministic=True)[0], loaded.predict(obs.numpy(), deterministic=True)[0]
     )
-    th.testing.assert_close(loaded.transition_dataset.inputs, model.transition_dataset.inputs)
+    for name in ("observations", "actions", "next_observations", "rewards"):
+        th.testing.assert_close(getattr(loaded.transition_dataset, name), getattr(model.transition_dataset, name))
+    th.testing.assert_close(loaded.transition_dataset.obs_low, model.transition_dataset.obs_low)
     assert loaded.dynamics.optimizer.state_dict()["state"].keys() == model.dynamics.optimizer.state_dict()["state"].keys()
 
     loaded.set_env(make_vec_env("sb3_bae/Unichain-v0", n_envs=1, seed=1))
@@ -257,8 +268,9 @@ def test_real_update_runs_ppo_on_real_rollouts():
     model = BAEPPO("MlpPolicy", "sb3_bae/Unichain-v0", dynamics="ensemble", dynamics_kwargs={"n_members": 2}, seed=0,
                    real_update=True, **{**TINY, "n_epochs": 2})  # fmt: skip
     model.learn(16)
-    # 12 planning updates of 1 epoch, plus 2 real rollouts of n_steps=8 with 2 epochs each
-    assert model._n_updates == 12 + 2 * 2
+    # 12 planning updates of 1 epoch (bae/*), and 2 real rollouts of n_steps=8 with 2 epochs each (train/*)
+    assert model.n_planning_updates == 12
+    assert model._n_updates == 2 * 2
 
 
 def test_progress_bar_and_tensorboard(tmp_path):
@@ -312,9 +324,9 @@ def test_imagined_sampling_with_or_without_observation_noise(sampling, expect_sp
     model = BAEPPO("MlpPolicy", env, dynamics=NoisyOnly(env.observation_space, env.action_space), seed=0,
                    imagined_sampling=sampling, **TINY)  # fmt: skip
     model.learn(6)
-    # flattened by the update as (K trajectories x J steps, obs_dim); all trajectories start from the same state
-    observations = model._imagined_buffers[4].observations.reshape(2, 4, 2)
-    assert (observations.std(axis=0).max() > 1e-4) == expect_spread
+    # (J steps, K trajectories, obs_dim); all trajectories start from the same state
+    observations = model.imagined_buffer.observations
+    assert (observations.std(axis=1).max() > 1e-4) == expect_spread
 
 
 def test_dynamics_step_without_aleatoric_noise():

@@ -39,31 +39,52 @@ def test_box_actions_are_clipped_to_bounds():
     np.testing.assert_allclose(encoder(actions).numpy(), expected)
 
 
-def test_dataset_stores_inputs_and_state_differences_and_grows():
+def test_dataset_stores_raw_transitions_and_grows():
     dataset = TransitionDataset(OBS_SPACE, BOX_ACTIONS, capacity=4)
     obs, actions, next_obs = _random_transitions(11, BOX_ACTIONS)
     for start in range(0, 11, 3):  # several adds past the initial capacity
         dataset.add(obs[start : start + 3], actions[start : start + 3], next_obs[start : start + 3])
     assert len(dataset) == 11
-    expected_inputs = np.concatenate([obs, np.clip(actions, BOX_ACTIONS.low, BOX_ACTIONS.high)], axis=1)
-    np.testing.assert_allclose(dataset.inputs.numpy(), expected_inputs, rtol=1e-6, atol=1e-6)
-    np.testing.assert_allclose(dataset.targets.numpy(), next_obs - obs, rtol=1e-5, atol=1e-6)
-    assert dataset.inputs.dtype == th.float32
+    np.testing.assert_allclose(dataset.observations.numpy(), obs, rtol=1e-6)
+    np.testing.assert_allclose(dataset.actions.numpy(), actions, rtol=1e-6)  # raw: the model clips when encoding
+    np.testing.assert_allclose(dataset.next_observations.numpy(), next_obs, rtol=1e-6)
+    assert dataset.observations.dtype == th.float32
+    both = np.concatenate([obs, next_obs])
+    np.testing.assert_allclose(dataset.obs_low.numpy(), both.min(0), rtol=1e-6)
+    np.testing.assert_allclose(dataset.obs_high.numpy(), both.max(0), rtol=1e-6)
 
 
-def test_dataset_running_statistics_match_numpy():
+def test_discrete_actions_are_one_column():
     dataset = TransitionDataset(OBS_SPACE, spaces.Discrete(3))
+    obs, actions, next_obs = _random_transitions(5, spaces.Discrete(3))
+    dataset.add(obs, actions, next_obs)
+    assert dataset.actions.shape == (5, 1)
+    np.testing.assert_array_equal(dataset.actions[:, 0].numpy(), actions)
+
+
+def test_model_statistics_match_numpy():
+    from sb3_bae.dynamics import make_dynamics
+
+    model = make_dynamics("ensemble", OBS_SPACE, spaces.Discrete(3), n_members=2)
+    dataset = model.make_dataset()
     obs, actions, next_obs = _random_transitions(200, spaces.Discrete(3))
     dataset.add(obs[:50], actions[:50], next_obs[:50])
     dataset.add(obs[50:], actions[50:], next_obs[50:])
-    inputs = np.concatenate([obs, np.eye(3)[actions]], axis=1)
-    # SB3's RunningMeanStd starts from a prior of weight 1e-4, hence the tolerance.
-    np.testing.assert_allclose(dataset.input_rms.mean, inputs.mean(axis=0), atol=1e-4)
-    np.testing.assert_allclose(dataset.input_rms.var, inputs.var(axis=0), atol=1e-4)
-    np.testing.assert_allclose(dataset.target_rms.mean, (next_obs - obs).mean(axis=0), atol=1e-4)
-    np.testing.assert_allclose(dataset.target_rms.var, (next_obs - obs).var(axis=0), atol=1e-4)
-    # One-hot columns are excluded from normalisation, the observation columns are not.
-    np.testing.assert_array_equal(dataset.normalize_mask, [True, True, True, False, False, False])
+    model.fit(dataset, 0)
+    np.testing.assert_allclose(model.input_normalizer.mean[:3].numpy(), obs.mean(axis=0), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(model.input_normalizer.std[:3].numpy(), obs.std(axis=0), rtol=1e-5)
+    np.testing.assert_allclose(model.target_normalizer.mean.numpy(), (next_obs - obs).mean(axis=0), rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(model.target_normalizer.std.numpy(), (next_obs - obs).std(axis=0), rtol=1e-4)
+    # One-hot columns are left unnormalised, the observation columns are not.
+    np.testing.assert_array_equal(model.input_normalizer.mean[3:].numpy(), [0.0, 0.0, 0.0])
+    np.testing.assert_array_equal(model.input_normalizer.std[3:].numpy(), [1.0, 1.0, 1.0])
+    inputs, targets = model.normalized_data(dataset)
+    expected = (np.concatenate([obs, np.zeros((200, 3))], axis=1) - model.input_normalizer.mean.numpy()) / (
+        model.input_normalizer.std.numpy()
+    )
+    expected[:, 3:] = np.eye(3)[actions]
+    np.testing.assert_allclose(inputs.numpy(), expected, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(targets.std(0, unbiased=False).numpy(), [1.0, 1.0, 1.0], rtol=1e-4)
 
 
 def test_dataset_state_dict_round_trip():
@@ -72,33 +93,28 @@ def test_dataset_state_dict_round_trip():
     restored = TransitionDataset(OBS_SPACE, BOX_ACTIONS)
     restored.load_state_dict(dataset.state_dict())
     assert len(restored) == 9
-    th.testing.assert_close(restored.inputs, dataset.inputs)
-    th.testing.assert_close(restored.targets, dataset.targets)
-    np.testing.assert_array_equal(restored.input_rms.var, dataset.input_rms.var)
-    assert restored.target_rms.count == dataset.target_rms.count
+    for name in ("observations", "actions", "next_observations", "rewards", "obs_low", "obs_high"):
+        th.testing.assert_close(getattr(restored, name), getattr(dataset, name))
     # Still usable after loading: adding continues where it left off.
     restored.add(*_random_transitions(2, BOX_ACTIONS, seed=1))
     assert len(restored) == 11
-    th.testing.assert_close(restored.inputs[:9], dataset.inputs)
+    th.testing.assert_close(restored.observations[:9], dataset.observations)
 
 
-def test_normalizer_update_mask_floor_and_inverse():
-    dataset = TransitionDataset(OBS_SPACE, spaces.Discrete(2))
-    # A constant feature: its std must be floored, not zero (1000 rows, so that the 1e-4-weight prior of
-    # RunningMeanStd does not lift its variance above the floor).
-    obs, actions, next_obs = _random_transitions(1000, spaces.Discrete(2))
-    obs[:, 1] = 0.7
-    dataset.add(obs, actions, next_obs)
-    normalizer = Normalizer(dataset.input_dim, min_std=1e-3)
-    normalizer.update(dataset.input_rms, dataset.normalize_mask)
+def test_normalizer_fit_mask_floor_and_inverse():
+    obs, _, _ = _random_transitions(1000, spaces.Discrete(2))
+    obs[:, 1] = 0.7  # a constant feature: its std must be floored, not zero
+    data = th.as_tensor(np.concatenate([obs, np.eye(2)[np.arange(1000) % 2]], axis=1), dtype=th.float32)
+    normalizer = Normalizer(5, min_std=1e-3)
+    normalizer.fit(data, th.tensor([True, True, True, False, False]))
     np.testing.assert_allclose(normalizer.std[1].item(), 1e-3, rtol=1e-6)
     np.testing.assert_allclose(normalizer.mean[:3].numpy(), obs.mean(axis=0), rtol=1e-4, atol=1e-4)
     np.testing.assert_array_equal(normalizer.mean[3:].numpy(), [0.0, 0.0])  # masked one-hot columns untouched
     np.testing.assert_array_equal(normalizer.std[3:].numpy(), [1.0, 1.0])
-    normalized = normalizer(dataset.inputs)
+    normalized = normalizer(data)
     assert bool(th.isfinite(normalized).all())
     np.testing.assert_allclose(normalized[:, [0, 2]].std(dim=0, unbiased=False).numpy(), [1.0, 1.0], rtol=1e-3)
-    th.testing.assert_close(normalizer.inverse(normalized), dataset.inputs, rtol=1e-5, atol=1e-5)
+    th.testing.assert_close(normalizer.inverse(normalized), data, rtol=1e-5, atol=1e-5)
     assert set(normalizer.state_dict()) == {"mean", "std"}  # buffers travel with the model
 
 

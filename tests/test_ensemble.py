@@ -81,8 +81,7 @@ def test_nll_decreases_with_training_and_warm_starts():
     model.fit(dataset, 0)  # sets the normalisers only
 
     def nll() -> float:
-        inputs = model.input_normalizer(dataset.inputs)
-        targets = model.target_normalizer(dataset.targets)
+        inputs, targets = model.normalized_data(dataset)
         with th.no_grad():
             mean, log_var = model(inputs)
         return float((0.5 * ((targets - mean).pow(2) * th.exp(-log_var) + log_var + math.log(2 * math.pi))).mean())

@@ -22,6 +22,7 @@ from sb3_bae.bae.imagination import ImaginationStats, ImaginedRewardFn, Terminat
 from sb3_bae.bae.policies import MlpPolicy, log_prob_and_values, to_env_actions
 from sb3_bae.bae.reward_model import RewardModel
 from sb3_bae.common.info_keys import EXTRINSIC_REWARD, TERMINAL_OBSERVATION, TIME_LIMIT_TRUNCATED
+from sb3_bae.common.optim import adam_kwargs
 from sb3_bae.dynamics import DynamicsModel, TransitionDataset, make_dynamics
 from sb3_bae.dynamics.data import check_spaces
 
@@ -230,6 +231,10 @@ class BAEPPO(PPO):
             self._setup_model()
 
     def _setup_model(self) -> None:
+        optimizer_class = self.policy_kwargs.get("optimizer_class", th.optim.Adam)
+        if optimizer_class is th.optim.Adam and "optimizer_kwargs" not in self.policy_kwargs:
+            # Planning takes ~20 policy steps per real step on small networks: the fused Adam is most of the saving.
+            self.policy_kwargs["optimizer_kwargs"] = adam_kwargs(self.device)
         super()._setup_model()
         if isinstance(self.dynamics_name_or_model, DynamicsModel):
             self.dynamics = self.dynamics_name_or_model

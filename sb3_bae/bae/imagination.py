@@ -110,15 +110,18 @@ def imagine(
     episode_starts[0] = 1.0
     terminated = th.zeros(n_trajectories, dtype=th.bool, device=device)
     obs = start_obs
+    model_device = dynamics.device
     with th.no_grad(), dynamics.frozen():
         for step in range(horizon):
             states[step] = obs
             actions = sample_actions(policy, obs)
             model_actions = to_env_actions(policy, actions)
-            next_obs, gain = dynamics.step(obs.to(dynamics.device), model_actions.to(dynamics.device), aleatoric=aleatoric)
+            next_obs, gain = dynamics.step(obs.to(model_device), model_actions.to(model_device), aleatoric=aleatoric)
             next_obs, gain = next_obs.to(device, th.float32), gain.to(device, th.float32)
-            # Checked once after the loop: a per-step check would synchronise at every step.
-            model_finite[step] = th.isfinite(next_obs).all() & th.isfinite(gain).all()
+            # Checked after the loop (a check here would synchronise at every step). NaN survives the clipping
+            # below, so without terminations it shows in the next stored state; a restart would hide it.
+            if termination_fn is not None:
+                model_finite[step] = th.isfinite(next_obs).all()
             next_obs = th.maximum(th.minimum(next_obs, obs_high), obs_low)
             reward = eig_coef * gain
             if reward_fn is not None:
@@ -133,6 +136,10 @@ def imagine(
                 next_obs = th.where(terminated.unsqueeze(-1), start_obs, next_obs)
             obs = next_obs
 
+        if termination_fn is None:
+            reached = th.cat([states[1:], obs.unsqueeze(0)])
+            model_finite = th.isfinite(reached).flatten(1).all(dim=1)
+        model_finite &= th.isfinite(information_gain).all(dim=1)
         if not bool(model_finite.all()):
             raise NonFiniteImaginationError(
                 f"The dynamics model produced NaN/inf at imagined step {_first_false(model_finite)} of real step "

@@ -9,6 +9,7 @@ import torch as th
 from gymnasium import spaces
 from torch import nn
 
+from sb3_bae.common.optim import adam_kwargs
 from sb3_bae.dynamics.data import ActionEncoder, Normalizer, TransitionDataset, check_finite, check_spaces
 from sb3_bae.exploration.information_gain import gaussian_information_gain
 
@@ -64,7 +65,7 @@ class DynamicsModel(nn.Module, ABC):
     def _build_optimizer(self) -> None:
         # Parameters a subclass keeps fixed (``requires_grad=False``) stay out of the optimiser.
         trainable = [parameter for parameter in self.parameters() if parameter.requires_grad]
-        self.optimizer = th.optim.Adam(trainable, lr=self.learning_rate)
+        self.optimizer = th.optim.Adam(trainable, lr=self.learning_rate, **adam_kwargs(trainable[0].device))
         # A model predicts in eval mode (no dropout) from construction on; ``fit`` switches to train mode.
         self.eval()
 

@@ -129,7 +129,7 @@ class ChainProfileCallback(BaseCallback):
         state = int(self.chain.state)
         noise = model.dynamics.predict(obs[state : state + 1], th.ones(1, device=model.device)).aleatoric_var[0]
         probs = model.policy.get_distribution(obs).distribution.probs[:, 2]  # type: ignore[attr-defined]
-        buffer = model._imagined_buffer(model.current_horizon())
+        buffer = model.imagined_buffer
         imagined = buffer.observations.reshape(-1, obs.shape[1])[:, 0] / per_state
         return ChainProfile(
             step=self.num_timesteps,
