@@ -7,6 +7,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import KVWriter, Logger
 
 import sb3_bae  # noqa: F401
+from sb3_bae.common.info_keys import EXTRINSIC_REWARD, IS_SUCCESS
 from sb3_bae.envs import MAZE_MAPS
 from sb3_bae.metrics import (
     ChainCoverage,
@@ -144,7 +145,7 @@ class _BonusWrapper(gym.Wrapper):
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
-        return obs, reward + 10.0, terminated, truncated, {**info, "extrinsic_reward": reward}
+        return obs, reward + 10.0, terminated, truncated, {**info, EXTRINSIC_REWARD: reward}
 
 
 def test_callback_reads_extrinsic_reward_and_steps_to_goal():
@@ -164,6 +165,14 @@ def test_callback_reads_extrinsic_reward_and_steps_to_goal():
     assert callback.solved and callback.coverage[-1] == 1.0
     assert increments[callback.steps_to_goal - 1] == pytest.approx(1.0)
     assert np.all(increments[: callback.steps_to_goal - 1] < 1.0)
+
+
+def test_tracker_reads_the_shared_success_key():
+    tracker = ChainCoverage(3)
+    tracker.observe_reset({"state": 1})
+    tracker.observe_step({"state": 2, IS_SUCCESS: False})
+    tracker.observe_step({"state": 1, IS_SUCCESS: True})
+    assert tracker.steps_to_goal == 2 and tracker.solved
 
 
 def test_callback_reads_reset_infos_through_sb3_vec_wrappers():

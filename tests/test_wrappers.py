@@ -14,6 +14,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
+from sb3_bae.common.info_keys import EXTRINSIC_REWARD, INTRINSIC_REWARD
 from sb3_bae.wrappers import IntrinsicRewardLogger, PredictionErrorBonus, VIMEBonus, find_bonus_wrapper
 
 START = np.array([0.5, -0.3], dtype=np.float32)
@@ -289,6 +290,21 @@ def test_save_load_round_trip(name: str, tmp_path) -> None:
         ({"gradient_steps": -1}, "gradient_steps"),
         ({"learning_starts": -1}, "learning_starts"),
         ({"learning_rate": 0.0}, "learning_rate"),
+        # Issue 11: bools, infinities, strings and fractions of counts were accepted or failed later
+        ({"eta": True}, "eta"),
+        ({"eta": float("inf")}, "eta"),
+        ({"eta": "1"}, "eta"),
+        ({"learning_rate": float("inf")}, "learning_rate"),
+        ({"learning_rate": float("nan")}, "learning_rate"),
+        ({"learning_rate": -1e-3}, "learning_rate"),
+        ({"batch_size": 2.5}, "batch_size"),
+        ({"batch_size": True}, "batch_size"),
+        ({"buffer_size": "100"}, "buffer_size"),
+        ({"train_freq": 1.0}, "train_freq"),
+        ({"learning_starts": 0.5}, "learning_starts"),
+        ({"seed": -1}, "seed"),
+        ({"seed": 1.5}, "seed"),
+        ({"device": "no-such-device"}, "device"),
     ],
 )
 def test_bad_arguments_raise(cls, kwargs: dict, argument: str) -> None:
@@ -301,8 +317,20 @@ def test_bad_arguments_raise(cls, kwargs: dict, argument: str) -> None:
     [
         (PredictionErrorBonus, {"features": "pixels"}, "features"),
         (PredictionErrorBonus, {"feature_dim": 0}, "feature_dim"),
+        (PredictionErrorBonus, {"features": ["raw"]}, "features"),
+        (PredictionErrorBonus, {"feature_dim": 3.5}, "feature_dim"),
+        (PredictionErrorBonus, {"net_arch": (64, 0)}, "net_arch"),
+        (PredictionErrorBonus, {"net_arch": 64}, "net_arch"),
+        (PredictionErrorBonus, {"net_arch": (True,)}, "net_arch"),
+        (PredictionErrorBonus, {"clip_obs": 0.0}, "clip_obs"),
+        (PredictionErrorBonus, {"clip_obs": float("nan")}, "clip_obs"),
+        (PredictionErrorBonus, {"clip_obs": "10"}, "clip_obs"),
         (VIMEBonus, {"kl_window": 0}, "kl_window"),
+        (VIMEBonus, {"kl_window": 1.5}, "kl_window"),
         (VIMEBonus, {"n_updates": 0}, "n_updates"),
+        (VIMEBonus, {"bnn_kwargs": [("prior_std", 1.0)]}, "bnn_kwargs"),
+        (VIMEBonus, {"bnn_kwargs": {"prior_sd": 1.0}}, "prior_sd"),
+        (VIMEBonus, {"bnn_kwargs": {"learning_rate": 1.0}}, "learning_rate"),
     ],
 )
 def test_bad_own_arguments_raise(cls, kwargs: dict, argument: str) -> None:
@@ -328,3 +356,59 @@ def test_unsupported_spaces_raise(cls) -> None:
         cls(DummyVecEnv([MultiDiscreteEnv]))
     with pytest.raises(ValueError, match="venv"):
         cls(OneStepEnv())
+
+
+def test_good_arguments_of_other_types_are_accepted() -> None:
+    # numpy scalars and +inf clipping are fine
+    wrapper = PredictionErrorBonus(make_venv(), eta=np.float32(0.5), batch_size=np.int64(4), clip_obs=float("inf"))
+    assert wrapper.batch_size == 4 and wrapper.eta == 0.5 and wrapper.clip_obs == float("inf")
+    assert VIMEBonus(make_venv(), bnn_kwargs={"prior_std": 1.0}).bnn_kwargs["prior_std"] == 1.0
+
+
+class NaNAtStepEnv(OneStepEnv):
+    """Returns a NaN observation at its ``bad_step``-th call to ``step`` (1-based), counted over episodes."""
+
+    def __init__(self, bad_step: int, terminal: bool = True) -> None:
+        super().__init__(noise=True)
+        self.bad_step, self.terminal, self.n_steps = bad_step, terminal, 0
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = super().step(action)
+        self.n_steps += 1
+        if self.n_steps == self.bad_step:
+            obs = np.array([np.nan, 0.0], dtype=np.float32)
+        return obs, reward, terminated and self.terminal, truncated, info
+
+
+@pytest.mark.parametrize("cls", [PredictionErrorBonus, VIMEBonus])
+@pytest.mark.parametrize("terminal", [True, False])
+def test_nan_observation_from_the_env_names_the_step(cls, terminal: bool) -> None:
+    # Issue 11: a NaN from the env surfaced later as "transition targets contains NaN or inf values"
+    venv = DummyVecEnv([lambda: NaNAtStepEnv(bad_step=3, terminal=terminal), lambda: OneStepEnv(noise=True)])
+    wrapper = cls(venv, learning_starts=4, batch_size=4)
+    wrapper.reset()
+    actions = np.array([1, 1])
+    for _ in range(2):
+        wrapper.step(actions)
+    kind = "terminal observation" if terminal else "observation"
+    with pytest.raises(ValueError, match=rf"environment returned a non-finite {kind} at real step 6 \(env index 0\)"):
+        wrapper.step(actions)
+    assert wrapper.num_timesteps == 4  # nothing of the bad step was stored
+
+
+def test_inf_observation_at_reset_and_in_observe() -> None:
+    class InfAtReset(OneStepEnv):
+        def reset(self, *, seed=None, options=None):
+            _, info = super().reset(seed=seed)
+            return np.array([np.inf, 0.0], dtype=np.float32), info
+
+    with pytest.raises(ValueError, match="environment returned a non-finite observation at reset"):
+        PredictionErrorBonus(DummyVecEnv([InfAtReset])).reset()
+    wrapper = PredictionErrorBonus(make_venv())
+    with pytest.raises(ValueError, match="next_obs holds NaN or inf"):
+        wrapper.observe(START[None], np.array([0]), np.array([[np.nan, 0.0]]))
+
+
+def test_info_keys_are_the_shared_constants() -> None:
+    _, infos = run_constant_action(PredictionErrorBonus(make_venv(), learning_starts=1, batch_size=1), 3)
+    assert all(EXTRINSIC_REWARD in info and INTRINSIC_REWARD in info for step in infos for info in step)

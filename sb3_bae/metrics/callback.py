@@ -5,6 +5,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
+from sb3_bae.common.info_keys import EXTRINSIC_REWARD
 from sb3_bae.metrics.coverage import CoverageTracker, make_coverage_tracker
 
 __all__ = ["CoverageCallback"]
@@ -84,7 +85,7 @@ class CoverageCallback(BaseCallback):
         first = self.num_timesteps - len(infos)
         was_solved = self.tracker.solved
         for i, info in enumerate(infos):
-            reward = float(info.get("extrinsic_reward", rewards[i]))
+            reward = float(info.get(EXTRINSIC_REWARD, rewards[i]))
             self.tracker.observe_step(info)
             self._total_return += reward
             self._running_returns[i] += reward

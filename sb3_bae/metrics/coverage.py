@@ -18,6 +18,7 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_bae.common.info_keys import IS_SUCCESS
 from sb3_bae.envs.maze import PointMazeSparseEnv, maze_xy_to_cell
 from sb3_bae.envs.mountain_car import MountainCarSparseEnv
 from sb3_bae.envs.unichain import UnichainEnv
@@ -89,7 +90,7 @@ class CoverageTracker(ABC):
         """
         self._visit(info)
         self.coverage.append(self.final_coverage)
-        if self.steps_to_goal is None and info.get("is_success", False):
+        if self.steps_to_goal is None and info.get(IS_SUCCESS, False):
             self.steps_to_goal = self.n_steps
 
 

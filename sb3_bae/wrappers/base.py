@@ -15,11 +15,13 @@ Wrapper order (innermost first)::
 With ``Monitor`` inside, the episode statistics (``rollout/ep_rew_mean``), ``evaluate_policy`` (which uses
 Monitor's episode info when the env is Monitor-wrapped) and any callback reading ``info["episode"]``
 report *extrinsic* returns. The wrapper also keeps the extrinsic reward of every step in
-``info["extrinsic_reward"]`` and the bonus in ``info["intrinsic_reward"]``. A ``VecNormalize`` that scales
-rewards must go outside, so that the recorded extrinsic reward is the environment's.
+``info["extrinsic_reward"]`` and the bonus in ``info["intrinsic_reward"]`` (the keys of
+``sb3_bae.common.info_keys``). A ``VecNormalize`` that scales rewards must go outside, so that the recorded
+extrinsic reward is the environment's.
 """
 
 import math
+import numbers
 import time
 from abc import ABC, abstractmethod
 from typing import Any
@@ -32,7 +34,9 @@ from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 
-__all__ = ["IntrinsicRewardVecEnv", "check_bonus_spaces"]
+from sb3_bae.common.info_keys import EXTRINSIC_REWARD, INTRINSIC_REWARD, TERMINAL_OBSERVATION
+
+__all__ = ["IntrinsicRewardVecEnv", "check_bonus_spaces", "check_number", "check_positive_int"]
 
 
 def check_bonus_spaces(wrapper_name: str, observation_space: spaces.Space, action_space: spaces.Space) -> None:
@@ -55,9 +59,38 @@ def check_bonus_spaces(wrapper_name: str, observation_space: spaces.Space, actio
         raise ValueError(f"{wrapper_name} supports Discrete and Box action_space, got {action_space}.")
 
 
-def _check_positive_int(name: str, value: int, minimum: int = 1) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+def check_positive_int(name: str, value: Any, minimum: int = 1) -> None:
+    """
+    Raise ``ValueError`` naming the argument unless ``value`` is an integer (not a bool) ``>= minimum``.
+
+    :param name: the argument's name, for the message
+    :param value: its value
+    :param minimum: the smallest value allowed
+    """
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
         raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+
+
+def check_number(name: str, value: Any, positive: bool = False, allow_inf: bool = False) -> None:
+    """
+    Raise ``ValueError`` naming the argument unless ``value`` is a real number (not a bool, not NaN) that is
+    finite (or ``+inf`` with ``allow_inf``) and ``> 0`` with ``positive``, else ``>= 0``.
+
+    :param name: the argument's name, for the message
+    :param value: its value
+    :param positive: zero is not allowed
+    :param allow_inf: ``+inf`` is allowed
+    """
+    is_real = isinstance(value, numbers.Real) and not isinstance(value, bool)
+    bound = "> 0" if positive else ">= 0"
+    if not is_real or math.isnan(value) or (math.isinf(value) and not allow_inf) or value < 0 or (positive and value == 0):
+        kind = "a number" if allow_inf else "a finite number"
+        raise ValueError(f"{name} must be {kind} {bound}, got {value!r}")
+
+
+def _non_finite_rows(values: np.ndarray) -> list[int]:
+    values = np.asarray(values, dtype=np.float64).reshape(len(values), -1)
+    return np.flatnonzero(~np.isfinite(values).all(axis=1)).tolist()
 
 
 class IntrinsicRewardVecEnv(VecEnvWrapper, ABC):
@@ -69,7 +102,8 @@ class IntrinsicRewardVecEnv(VecEnvWrapper, ABC):
     model's first update, since an untrained model's output means nothing), the transitions enter the replay
     buffer, and, once ``learning_starts`` transitions have been collected, every ``train_freq`` steps the model
     takes ``gradient_steps`` minibatch steps. A step of the ``VecEnv`` adds ``num_envs`` transitions; for an
-    episode end the next state is ``info["terminal_observation"]``, not the reset observation.
+    episode end the next state is ``info["terminal_observation"]``, not the reset observation. A NaN or inf
+    observation from the environment raises a ``ValueError`` that names the real step and the env index.
 
     Subclasses implement ``_intrinsic_reward`` (the bonus before ``eta``), ``_train`` and ``_state_modules``.
 
@@ -104,15 +138,19 @@ class IntrinsicRewardVecEnv(VecEnvWrapper, ABC):
             raise ValueError(
                 f"{name} wraps a VecEnv, got venv={type(venv).__name__}; use DummyVecEnv([lambda: Monitor(env)])."
             )
-        if not (isinstance(eta, (int, float)) and math.isfinite(eta) and eta >= 0):
-            raise ValueError(f"eta must be a finite number >= 0, got {eta!r}")
-        if not (isinstance(learning_rate, (int, float)) and learning_rate > 0):
-            raise ValueError(f"learning_rate must be positive, got {learning_rate!r}")
-        _check_positive_int("buffer_size", buffer_size)
-        _check_positive_int("batch_size", batch_size)
-        _check_positive_int("train_freq", train_freq)
-        _check_positive_int("gradient_steps", gradient_steps, minimum=0)
-        _check_positive_int("learning_starts", learning_starts, minimum=0)
+        check_number("eta", eta)
+        check_number("learning_rate", learning_rate, positive=True)
+        check_positive_int("buffer_size", buffer_size)
+        check_positive_int("batch_size", batch_size)
+        check_positive_int("train_freq", train_freq)
+        check_positive_int("gradient_steps", gradient_steps, minimum=0)
+        check_positive_int("learning_starts", learning_starts, minimum=0)
+        if seed is not None:
+            check_positive_int("seed", seed, minimum=0)
+        try:
+            device = th.device(device)
+        except (RuntimeError, TypeError) as error:
+            raise ValueError(f"device must be a torch device or its name, got {device!r}") from error
         check_bonus_spaces(name, venv.observation_space, venv.action_space)
         super().__init__(venv)
         self.eta = float(eta)
@@ -123,7 +161,7 @@ class IntrinsicRewardVecEnv(VecEnvWrapper, ABC):
         self.gradient_steps = int(gradient_steps)
         self.learning_starts = int(learning_starts)
         self.seed_value = seed
-        self.device = th.device(device)
+        self.device = device
         self.obs_dim = int(self.observation_space.shape[0])
         self.replay_buffer = ReplayBuffer(
             self.buffer_size,
@@ -183,10 +221,31 @@ class IntrinsicRewardVecEnv(VecEnvWrapper, ABC):
 
     # -- VecEnv interface --------------------------------------------------------------------------------
 
+    def _check_env_observations(
+        self, obs: np.ndarray, where: str, dones: np.ndarray | None = None, infos: list[dict[str, Any]] | None = None
+    ) -> None:
+        """Name the real step and the environment when it returns NaN or inf, before the model sees it."""
+        candidates = [("observation", np.asarray(obs))]
+        if dones is not None and infos is not None:
+            terminal = np.array(obs, dtype=np.float64, copy=True)
+            for i, done in enumerate(dones):
+                if done and infos[i].get(TERMINAL_OBSERVATION) is not None:
+                    terminal[i] = infos[i][TERMINAL_OBSERVATION]
+            candidates.append(("terminal observation", terminal))
+        for what, values in candidates:
+            rows = _non_finite_rows(values)
+            if rows:
+                raise ValueError(
+                    f"{type(self).__name__}: the environment returned a non-finite {what} {where} (env index {rows[0]}): "
+                    f"{np.asarray(values)[rows[0]]}. The bonus model cannot learn from NaN or inf states; check the "
+                    "environment (stable_baselines3.common.vec_env.VecCheckNan finds the first such step)."
+                )
+
     def reset(self) -> VecEnvObs:
         obs = self.venv.reset()
         # VecEnvWrapper does not forward the reset infos; callbacks (coverage) read them.
         self.reset_infos = self.venv.reset_infos
+        self._check_env_observations(obs, f"at reset (after real step {self.num_timesteps})")
         self._last_obs = np.array(obs, copy=True)
         return obs
 
@@ -199,15 +258,17 @@ class IntrinsicRewardVecEnv(VecEnvWrapper, ABC):
             raise RuntimeError(f"{type(self).__name__}: call reset() before step().")
         obs, rewards, dones, infos = self.venv.step_wait()
         self.reset_infos = self.venv.reset_infos
+        # Real steps as SB3 counts them (num_timesteps after this step, num_envs per VecEnv step)
+        self._check_env_observations(obs, f"at real step {self.num_timesteps + self.num_envs}", dones, infos)
         next_obs = np.array(obs, copy=True)
         for i, done in enumerate(dones):
-            if done and infos[i].get("terminal_observation") is not None:
-                next_obs[i] = infos[i]["terminal_observation"]
+            if done and infos[i].get(TERMINAL_OBSERVATION) is not None:
+                next_obs[i] = infos[i][TERMINAL_OBSERVATION]
         bonus = self.observe(self._last_obs, self._actions, next_obs, rewards, dones, infos)
         for i, info in enumerate(infos):
             # setdefault: when bonus wrappers are stacked, the innermost reward is the extrinsic one.
-            info.setdefault("extrinsic_reward", float(rewards[i]))
-            info["intrinsic_reward"] = info.get("intrinsic_reward", 0.0) + float(bonus[i])
+            info.setdefault(EXTRINSIC_REWARD, float(rewards[i]))
+            info[INTRINSIC_REWARD] = info.get(INTRINSIC_REWARD, 0.0) + float(bonus[i])
         self._last_obs = np.array(obs, copy=True)
         return obs, (rewards + bonus).astype(np.float32), dones, infos
 
@@ -236,6 +297,10 @@ class IntrinsicRewardVecEnv(VecEnvWrapper, ABC):
         obs = np.asarray(obs, dtype=np.float32).reshape(self.num_envs, self.obs_dim)
         next_obs = np.asarray(next_obs, dtype=np.float32).reshape(self.num_envs, self.obs_dim)
         actions = np.asarray(actions)
+        for name, values in (("obs", obs), ("actions", actions), ("next_obs", next_obs)):
+            rows = _non_finite_rows(values)
+            if rows:
+                raise ValueError(f"{type(self).__name__}.observe: {name} holds NaN or inf (env index {rows[0]})")
         self.obs_rms.update(np.concatenate([obs, next_obs]).astype(np.float64))
         start = time.perf_counter()
         if self.n_model_updates > 0 and self.eta > 0:

@@ -4,6 +4,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
+from sb3_bae.common.info_keys import EXTRINSIC_REWARD, INTRINSIC_REWARD
 from sb3_bae.wrappers.base import IntrinsicRewardVecEnv
 
 __all__ = ["IntrinsicRewardLogger", "find_bonus_wrapper"]
@@ -44,10 +45,10 @@ class IntrinsicRewardLogger(BaseCallback):
 
     def _on_step(self) -> bool:
         for info in self.locals.get("infos", []):
-            if "intrinsic_reward" in info:
-                self._bonus.append(float(info["intrinsic_reward"]))
-            if "extrinsic_reward" in info:
-                self._extrinsic.append(float(info["extrinsic_reward"]))
+            if INTRINSIC_REWARD in info:
+                self._bonus.append(float(info[INTRINSIC_REWARD]))
+            if EXTRINSIC_REWARD in info:
+                self._extrinsic.append(float(info[EXTRINSIC_REWARD]))
         return True
 
     def _on_rollout_end(self) -> None:

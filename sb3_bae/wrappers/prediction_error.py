@@ -12,7 +12,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from sb3_bae.dynamics.data import ActionEncoder, Normalizer
-from sb3_bae.wrappers.base import IntrinsicRewardVecEnv
+from sb3_bae.wrappers.base import IntrinsicRewardVecEnv, check_number, check_positive_int
 
 __all__ = ["PredictionErrorBonus"]
 
@@ -76,14 +76,18 @@ class PredictionErrorBonus(IntrinsicRewardVecEnv):
         seed: int | None = None,
         device: th.device | str = "cpu",
     ) -> None:
-        if features not in FEATURES:
+        if not isinstance(features, str) or features not in FEATURES:
             raise ValueError(f"features must be one of {FEATURES}, got {features!r}")
-        if isinstance(feature_dim, bool) or not isinstance(feature_dim, int) or feature_dim < 1:
-            raise ValueError(f"feature_dim must be a positive integer, got {feature_dim!r}")
-        if not all(isinstance(n, int) and n > 0 for n in net_arch):
+        check_positive_int("feature_dim", feature_dim)
+        if isinstance(net_arch, (str, bytes)) or not isinstance(net_arch, Sequence):
             raise ValueError(f"net_arch must be a sequence of positive integers, got {net_arch!r}")
-        if not clip_obs > 0:
-            raise ValueError(f"clip_obs must be positive, got {clip_obs!r}")
+        for width in net_arch:
+            try:
+                check_positive_int("net_arch", width)
+            except ValueError as error:
+                raise ValueError(f"net_arch must be a sequence of positive integers, got {net_arch!r}") from error
+        # +inf: no clipping
+        check_number("clip_obs", clip_obs, positive=True, allow_inf=True)
         super().__init__(
             venv,
             eta=eta,
@@ -97,8 +101,8 @@ class PredictionErrorBonus(IntrinsicRewardVecEnv):
             device=device,
         )
         self.features = features
-        self.feature_dim = feature_dim if features == "icm" else self.obs_dim
-        self.net_arch = tuple(net_arch)
+        self.feature_dim = int(feature_dim) if features == "icm" else self.obs_dim
+        self.net_arch = tuple(int(width) for width in net_arch)
         self.clip_obs = float(clip_obs)
         self.action_encoder = ActionEncoder(self.action_space)
         self.obs_normalizer = Normalizer(self.obs_dim).to(self.device)

@@ -1,5 +1,6 @@
 """VIME: the information gain of a Bayesian neural network as a reward bonus (Houthooft et al., 2016)."""
 
+import inspect
 from collections import deque
 from typing import Any
 
@@ -9,13 +10,31 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_bae.dynamics.bnn import BNNDynamics
 from sb3_bae.dynamics.data import TransitionDataset
-from sb3_bae.wrappers.base import IntrinsicRewardVecEnv
+from sb3_bae.wrappers.base import IntrinsicRewardVecEnv, check_positive_int
 
 __all__ = ["DEFAULT_BNN_KWARGS", "VIMEBonus"]
 
 # As in the original VIME: the posterior starts at the prior (std 0.5) and the likelihood noise is fixed, so
 # that a deterministic transition cannot drive the noise to zero and the information gain up without bound.
 DEFAULT_BNN_KWARGS: dict[str, Any] = {"prior_std": 0.5, "init_std": 0.5, "noise_std": 0.5}
+
+
+# Arguments of BNNDynamics that VIMEBonus sets itself
+_OWN_BNN_ARGUMENTS = ("observation_space", "action_space", "learning_rate", "batch_size")
+
+
+def _check_bnn_kwargs(bnn_kwargs: Any) -> None:
+    if bnn_kwargs is None:
+        return
+    if not isinstance(bnn_kwargs, dict):
+        raise ValueError(f"bnn_kwargs must be a dict of BNNDynamics arguments, got {bnn_kwargs!r}")
+    accepted = [name for name in inspect.signature(BNNDynamics.__init__).parameters if name != "self"]
+    for key in bnn_kwargs:
+        if key in _OWN_BNN_ARGUMENTS:
+            raise ValueError(f"bnn_kwargs[{key!r}]: pass it as VIMEBonus' own argument (or not at all), not in bnn_kwargs")
+        if key not in accepted:
+            options = sorted(set(accepted) - set(_OWN_BNN_ARGUMENTS))
+            raise ValueError(f"bnn_kwargs: unknown BNNDynamics argument {key!r}; its arguments are {options}")
 
 
 class VIMEBonus(IntrinsicRewardVecEnv):
@@ -70,9 +89,9 @@ class VIMEBonus(IntrinsicRewardVecEnv):
         seed: int | None = None,
         device: th.device | str = "cpu",
     ) -> None:
-        for name, value in (("kl_window", kl_window), ("n_updates", n_updates)):
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        check_positive_int("kl_window", kl_window)
+        check_positive_int("n_updates", n_updates)
+        _check_bnn_kwargs(bnn_kwargs)
         super().__init__(
             venv,
             eta=eta,
@@ -85,8 +104,8 @@ class VIMEBonus(IntrinsicRewardVecEnv):
             seed=seed,
             device=device,
         )
-        self.kl_window = kl_window
-        self.n_updates = n_updates
+        self.kl_window = int(kl_window)
+        self.n_updates = int(n_updates)
         self.bnn_kwargs = {**DEFAULT_BNN_KWARGS, **(bnn_kwargs or {})}
         with th.random.fork_rng(devices=[]):
             if seed is not None:
