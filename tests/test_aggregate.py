@@ -155,3 +155,15 @@ def test_main_reads_a_suite(tmp_path, capsys):
     assert (tmp_path / "out" / "results.md").read_text() == markdown_table(results)
     assert (tmp_path / "out" / "sb3_bae-Unichain-v0.png").is_file()
     assert "Random" in capsys.readouterr().out
+
+
+def test_main_says_which_runs_it_leaves_out(tmp_path, capsys):
+    suite = tmp_path / "suite"
+    suite.mkdir()
+    short = make_result("random", 0, [0.1, 0.2])
+    long = make_result("random", 0, [0.1, 0.2, 0.3, 0.4])
+    (suite / "runs.jsonl").write_text(short.to_json() + "\n" + long.to_json() + "\n")
+    main([str(suite)])
+    captured = capsys.readouterr()
+    assert "1 run(s)" in captured.err and "other settings" in captured.err
+    assert (suite / "results.md").read_text() == markdown_table([long])

@@ -15,6 +15,7 @@ import argparse
 import dataclasses
 import math
 import os
+import sys
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
@@ -326,9 +327,18 @@ def main(argv: Sequence[str] | None = None) -> None:
     args = parser.parse_args(argv)
     source = Path(args.suite)
     runs_file = source / "runs.jsonl" if source.is_dir() else source
-    results = latest_results(load_results(runs_file))
+    every_run = load_results(runs_file)
+    results = latest_results(every_run)
     if not results:
         parser.error(f"No runs in {runs_file}")
+    kept = {result.key for result in results}
+    others = {result.key for result in every_run} - kept
+    if others:
+        print(
+            f"{len(others)} run(s) of {runs_file} with other settings for the same env, method and seed are left out "
+            "(the last line of each wins)",
+            file=sys.stderr,
+        )
     report_dir = args.report_dir or (source if source.is_dir() else source.parent)
     for path in aggregate(results, report_dir):
         print(f"Wrote {path}")

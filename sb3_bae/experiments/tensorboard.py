@@ -215,20 +215,23 @@ def read_layout(directory: str | os.PathLike) -> layout_pb2.Layout:
     return layout
 
 
-def write_dashboards(root: str | os.PathLike, results: Iterable[RunResult], runs: bool = True) -> list[Path]:
+def write_dashboards(
+    root: str | os.PathLike, results: Iterable[RunResult], runs: bool = True, keyed: bool = False
+) -> list[Path]:
     """
     Write every run (optional), the aggregates and the layouts of a suite's results.
 
     :param root: TensorBoard root
     :param results: runs (one per env, method and seed)
     :param runs: also (re)write the per-seed runs
+    :param keyed: name the per-seed runs after their identity too (see ``write_run``)
     :return: the written folders
     """
     written = []
     for env_id, methods in group_results(results).items():
         for method, method_runs in methods.items():
             if runs:
-                written.extend(write_run(root, run) for run in method_runs)
+                written.extend(write_run(root, run, keyed=keyed) for run in method_runs)
             written.append(write_aggregate(root, env_id, method, method_runs))
         written.append(write_layout(root, env_id))
     return written
