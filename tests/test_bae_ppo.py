@@ -342,3 +342,174 @@ def test_dynamics_step_without_aleatoric_noise():
     means, _ = ensemble.predict_members(obs, actions)
     # every row is exactly one member's mean
     assert all(any(th.allclose(next_obs[i], means[m, i]) for m in range(3)) for i in range(5))
+
+
+class PlanRecorder(BAEPPO):
+    """BAEPPO that records the real step of every planning phase."""
+
+    def plan(self) -> None:
+        self.planned_at = getattr(self, "planned_at", [])
+        self.planned_at.append(self.num_timesteps)
+        super().plan()
+
+
+def test_plans_before_every_plan_freq_th_step_after_the_warm_up_only():
+    model = PlanRecorder("MlpPolicy", "sb3_bae/Unichain-v0", dynamics="ensemble", dynamics_kwargs={"n_members": 2},
+                         seed=0, **{**TINY, "learning_starts": 5, "plan_freq": 3})  # fmt: skip
+    counter = StepCounter()
+    model.learn(15, callback=counter)
+    assert model.planned_at == [5, 8, 11, 14]  # before real steps 6, 9, 12, 15; none in the warm-up
+    assert counter.seen_timesteps == list(range(1, 16))
+
+
+def _logged_keys(tmp_path, **kwargs) -> set[str]:
+    from stable_baselines3.common.logger import configure
+
+    model = BAEPPO("MlpPolicy", "sb3_bae/Unichain-v0", dynamics="ensemble", dynamics_kwargs={"n_members": 2}, seed=0,
+                   **{**TINY, **kwargs})  # fmt: skip
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(16)
+    with open(tmp_path / "progress.csv") as file:
+        return set(file.readline().strip().split(","))
+
+
+def test_planning_and_real_updates_are_logged_apart(tmp_path):
+    keys = _logged_keys(tmp_path / "plan_only")
+    assert {"bae/policy_loss", "bae/value_loss", "bae/approx_kl", "bae/n_planning_updates", "bae/eig_max"} <= keys
+    assert not any(key.startswith("train/") for key in keys)
+    both = _logged_keys(tmp_path / "both", real_update=True)
+    assert {"bae/policy_loss", "train/policy_gradient_loss", "train/n_updates"} <= both
+
+
+def test_logged_eig_max_is_never_below_the_mean(tmp_path):
+    import csv
+
+    from stable_baselines3.common.logger import configure
+
+    model = BAEPPO("MlpPolicy", "sb3_bae/Unichain-v0", dynamics="svgp", dynamics_kwargs={"n_inducing": 8}, seed=0, **TINY)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(16)
+    with open(tmp_path / "progress.csv") as file:
+        rows = [row for row in csv.DictReader(file) if row["bae/eig_mean"]]
+    assert rows and all(float(row["bae/eig_max"]) >= float(row["bae/eig_mean"]) for row in rows)
+
+
+def test_default_n_steps_dumps_logs_in_a_short_run(tmp_path):
+    from stable_baselines3.common.logger import configure
+
+    model = BAEPPO("MlpPolicy", "sb3_bae/Unichain-v0", dynamics="ensemble", dynamics_kwargs={"n_members": 2}, seed=0,
+                   learning_starts=4, horizon=3, n_imagined=2, model_train_steps=1, planning_epochs=1)  # fmt: skip
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(130)
+    with open(tmp_path / "progress.csv") as file:
+        assert len(file.readlines()) - 1 == -(-130 // model.n_steps)  # a row per n_steps real steps (and the rest)
+
+
+def test_imagination_bounds_are_in_the_agents_units_under_vec_normalize():
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    env = VecNormalize(make_vec_env("Pendulum-v1", n_envs=1, seed=0), norm_reward=False)
+    model = BAEPPO("MlpPolicy", env, dynamics="ensemble", dynamics_kwargs={"n_members": 2}, seed=0,
+                   imagined_obs_margin=0.5, **{**TINY, "learning_starts": 30})  # fmt: skip
+    model.learn(40)
+    dataset = model.transition_dataset
+    low, high = model.imagined_obs_bounds()
+    # The agent saw normalised states outside the raw box [-1, 1] of cos and sin: the bounds must not cut them.
+    assert float(dataset.obs_high[:2].max()) > 1.0 or float(dataset.obs_low[:2].min()) < -1.0
+    assert (low <= dataset.obs_low).all() and (high >= dataset.obs_high).all()
+    assert (high <= env.clip_obs).all() and (low >= -env.clip_obs).all()
+    observations = model.imagined_buffer.observations
+    assert (observations <= high.numpy() + 1e-6).all() and (observations >= low.numpy() - 1e-6).all()
+
+
+def test_imagination_bounds_without_vec_normalize_stay_in_the_space():
+    model = BAEPPO("MlpPolicy", "Pendulum-v1", dynamics="ensemble", dynamics_kwargs={"n_members": 2}, seed=0,
+                   imagined_obs_margin=0.5, **TINY)  # fmt: skip
+    model.learn(10)
+    low, high = model.imagined_obs_bounds()
+    space = model.observation_space
+    assert (low >= th.as_tensor(space.low)).all() and (high <= th.as_tensor(space.high)).all()
+    assert (low <= model.transition_dataset.obs_low).all() and (high >= model.transition_dataset.obs_high).all()
+
+
+class NaNAfter(gym.Wrapper):
+    """Returns a NaN observation from its ``at``-th step on."""
+
+    def __init__(self, env: gym.Env, at: int) -> None:
+        super().__init__(env)
+        self.at, self.steps = at, 0
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.steps += 1
+        if self.steps >= self.at:
+            obs = np.full_like(obs, np.nan)
+        return obs, reward, terminated, truncated, info
+
+
+def test_nan_observation_from_the_env_names_the_real_step_and_the_env():
+    env = NaNAfter(gym.make("sb3_bae/Unichain-v0"), at=7)
+    model = BAEPPO("MlpPolicy", env, dynamics="ensemble", dynamics_kwargs={"n_members": 2}, seed=0, **TINY)
+    with pytest.raises(ValueError, match=r"environment returned a non-finite observation at real step 7"):
+        model.learn(12)
+
+
+def test_no_warm_up_warning_when_continuing_past_the_warm_up():
+    import warnings
+
+    model = BAEPPO("MlpPolicy", "sb3_bae/Unichain-v0", dynamics="ensemble", dynamics_kwargs={"n_members": 2}, seed=0,
+                   **{**TINY, "learning_starts": 10})  # fmt: skip
+    model.learn(30)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        model.learn(5, reset_num_timesteps=False)
+    assert model.num_timesteps == 35
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"imagined_obs_margin": -5}, "imagined_obs_margin"),
+        ({"imagined_obs_margin": float("nan")}, "imagined_obs_margin"),
+        ({"horizon": 2.7}, "horizon"),
+        ({"n_imagined": 2.5}, "n_imagined"),
+        ({"eig_coef": float("nan")}, "eig_coef"),
+        ({"extrinsic_coef": float("inf")}, "extrinsic_coef"),
+        ({"imagined_reward_bound": 0}, "imagined_reward_bound"),
+        ({"planning_batch_size": 1}, "planning_batch_size"),
+        ({"model_train_steps": -1}, "model_train_steps"),
+        ({"planning_epochs": 0}, "planning_epochs"),
+        ({"imagined_sampling": "mean"}, "imagined_sampling"),
+        ({"termination_fn": 3}, "termination_fn"),
+        ({"dynamics": 3}, "dynamics"),
+    ],
+)
+def test_more_bad_arguments_name_the_argument(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        BAEPPO("MlpPolicy", "sb3_bae/Unichain-v0", **kwargs)
+
+
+def test_lean_policy_calls_match_sb3():
+    from sb3_bae.bae.policies import log_prob_and_values, sample_actions, to_env_actions
+
+    for env_id in ("sb3_bae/Unichain-v0", "Pendulum-v1"):
+        model = BAEPPO("MlpPolicy", env_id, dynamics="ensemble", dynamics_kwargs={"n_members": 2}, seed=0, **TINY)
+        policy = model.policy
+        obs = th.as_tensor(np.stack([model.observation_space.sample() for _ in range(4000)]))
+        with th.no_grad():
+            actions = sample_actions(policy, obs)
+            log_prob, values = log_prob_and_values(policy, obs, actions)
+            sb3_values, sb3_log_prob, _ = policy.evaluate_actions(obs, actions)
+        th.testing.assert_close(log_prob, sb3_log_prob, rtol=1e-5, atol=1e-5)
+        th.testing.assert_close(values, sb3_values.flatten())
+        with th.no_grad():
+            distribution = policy.get_distribution(obs[:1].expand(4000, -1))
+            draws = sample_actions(policy, obs[:1].expand(4000, -1))
+        if isinstance(model.action_space, spaces.Discrete):
+            frequencies = th.bincount(draws, minlength=3).double() / 4000
+            th.testing.assert_close(frequencies, distribution.distribution.probs[0].double(), atol=0.03, rtol=0)
+        else:
+            mean, std = distribution.distribution.mean[0], distribution.distribution.stddev[0]
+            assert abs(float(draws.mean() - mean)) < 4 * float(std) / np.sqrt(4000)
+            box = th.tensor([[-5.0], [5.0]])
+            th.testing.assert_close(to_env_actions(policy, box), th.tensor([[-2.0], [2.0]]))  # Pendulum: [-2, 2]

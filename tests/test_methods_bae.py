@@ -6,7 +6,9 @@ from sb3_bae.experiments.methods_bae import DEFAULT_SETTINGS, DYNAMICS_SETTINGS,
 def test_settings_are_layered_in_order() -> None:
     env_id = "sb3_bae/Unichain-v0"
     assert bae_settings(env_id) == {**DEFAULT_SETTINGS, **PAPER_SETTINGS[env_id]}
-    assert bae_settings(env_id, "svgp")["model_train_steps"] == DEFAULT_SETTINGS["model_train_steps"] == 50
+    assert DEFAULT_SETTINGS["model_train_steps"] == 50
+    assert bae_settings(env_id, "svgp")["model_train_steps"] == DYNAMICS_SETTINGS["svgp"]["model_train_steps"] == 10
+    assert bae_settings(env_id, "ensemble")["model_train_steps"] == 50
     deep_kernel = bae_settings(env_id, "deep_kernel")
     assert deep_kernel["model_train_steps"] == DYNAMICS_SETTINGS["deep_kernel"]["model_train_steps"] == 20
     assert deep_kernel["imagined_obs_margin"] == 1.0 and "imagined_obs_margin" not in bae_settings(env_id, "svgp")

@@ -271,3 +271,82 @@ def test_frozen_block_predicts_as_outside_and_caches_only_inside(name: str, gap_
         assert model.head._cached_factor is None  # and nothing kept after it
         model.predict(obs, actions)
         assert len(calls) == 2
+
+
+def _fixed_head(n: int = 30, seed: int = 0):
+    """A float64 head with set hyperparameters and inducing points, and data from a noisy sine."""
+    generator = th.Generator().manual_seed(seed)
+    head = VariationalGPHead(1, 2, n_inducing=6, lengthscale=0.7, outputscale=1.3, noise=0.05).double()
+    x = th.rand(n, 1, generator=generator, dtype=th.float64) * 4 - 2
+    y = th.cat([th.sin(2 * x), th.cos(x)], dim=1) + 0.2 * th.randn(n, 2, generator=generator, dtype=th.float64)
+    head.initialize_inducing(x)  # k-means on torch's global generator
+    return head, x, y
+
+
+def _collapsed_bound(head: VariationalGPHead, x: th.Tensor, y: th.Tensor) -> th.Tensor:
+    """Titsias (2009): log N(y | 0, Q + s2 I) - tr(K - Q) / (2 s2), Q = K_xz K_zz^-1 K_zx, per output."""
+    z = head.inducing_points
+    k_zz = head.kernel(z, z) + head.jitter * th.eye(head.n_inducing, dtype=x.dtype)
+    k_zx = head.kernel(z, x)
+    q = k_zx.mT @ th.linalg.solve(k_zz, k_zx)
+    noise = head.noise[:, None, None]
+    covariance = q + noise * th.eye(x.shape[0], dtype=x.dtype)
+    normal = th.distributions.MultivariateNormal(th.zeros_like(y.mT), covariance_matrix=covariance)
+    trace = (head.kernel.diag(x) - q.diagonal(dim1=-2, dim2=-1)).sum(-1)
+    return normal.log_prob(y.mT) - trace / (2 * head.noise)
+
+
+def test_closed_form_q_attains_titsias_collapsed_bound() -> None:
+    head, x, y = _fixed_head()
+    head.set_optimal_variational_distribution(x, y)
+    with th.no_grad():
+        th.testing.assert_close(head.elbo(x, y, x.shape[0]), _collapsed_bound(head, x, y), rtol=1e-8, atol=1e-8)
+
+
+def test_closed_form_q_is_the_elbo_maximiser() -> None:
+    head, x, y = _fixed_head()
+    head.set_optimal_variational_distribution(x, y)
+    with th.no_grad():
+        best = head.elbo(x, y, x.shape[0])
+        mean, scale = head.variational_mean.clone(), head.variational_scale.clone()
+        for seed in range(5):
+            generator = th.Generator().manual_seed(seed)
+            noise = 0.05 * th.randn(mean.shape, generator=generator, dtype=mean.dtype)
+            head.set_variational_distribution(mean + noise, scale * (1 + 0.05 * seed))
+            assert (head.elbo(x, y, x.shape[0]) < best).all()
+
+
+def test_gradient_trained_q_converges_to_the_closed_form_predictive() -> None:
+    # Same hyperparameters, q trained by Adam on the full-data ELBO (the "gradient" path) against the closed form.
+    trained, x, y = _fixed_head()
+    exact, _, _ = _fixed_head()
+    exact.load_state_dict(trained.state_dict())  # the same inducing points
+    exact.set_optimal_variational_distribution(x, y)
+    optimizer = th.optim.Adam([trained.variational_mean, trained.raw_variational_scale], lr=0.05)
+    for _ in range(3000):
+        loss = trained.loss(x, y, x.shape[0])
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    query = th.linspace(-3, 3, 25, dtype=th.float64)[:, None]
+    with th.no_grad():
+        (mean_t, var_t), (mean_e, var_e) = trained(query), exact(query)
+    th.testing.assert_close(mean_t, mean_e, rtol=0, atol=1e-3)
+    th.testing.assert_close(var_t, var_e, rtol=0, atol=1e-3)
+
+
+def test_closed_form_fit_keeps_q_out_of_the_optimiser(line_spaces, gap_data) -> None:
+    closed = make_dynamics("svgp", *line_spaces)
+    gradient = make_dynamics("svgp", *line_spaces, variational="gradient")
+    q_params = {id(closed.head.variational_mean), id(closed.head.raw_variational_scale)}
+    optimised = {id(p) for group in closed.optimizer.param_groups for p in group["params"]}
+    assert not q_params & optimised
+    assert {id(gradient.head.variational_mean)} <= {id(p) for g in gradient.optimizer.param_groups for p in g["params"]}
+    dataset = gap_dataset(closed, gap_data)
+    closed.fit(dataset, 3)
+    inputs, targets = closed.normalized_data(dataset)
+    fitted_mean = closed.head.variational_mean.clone()
+    closed.head.set_optimal_variational_distribution(inputs, targets)
+    th.testing.assert_close(closed.head.variational_mean, fitted_mean)  # the fit left q at its optimum
+    with pytest.raises(ValueError, match="variational"):
+        make_dynamics("svgp", *line_spaces, variational="exact")

@@ -280,18 +280,15 @@ class BAEPPO(PPO):
         return self._imagined_buffers[horizon]
 
     def _observation_bounds(self) -> tuple[th.Tensor, th.Tensor]:
-        """The observation space's bounds in the units the agent sees (normalised under ``VecNormalize``)."""
-        space = self.observation_space
-        low = th.as_tensor(space.low, dtype=th.float32)  # type: ignore[attr-defined]
-        high = th.as_tensor(space.high, dtype=th.float32)  # type: ignore[attr-defined]
+        """The observation space's bounds in the units the agent sees."""
         vec_normalize = self.get_vec_normalize_env()
         if vec_normalize is not None and vec_normalize.norm_obs:
-            # VecNormalize leaves ``observation_space`` in raw units; the agent sees (obs - mean) / std, clipped.
-            low = th.as_tensor(vec_normalize.normalize_obs(np.nan_to_num(space.low)), dtype=th.float32)  # type: ignore[attr-defined]
-            high = th.as_tensor(vec_normalize.normalize_obs(np.nan_to_num(space.high)), dtype=th.float32)  # type: ignore[attr-defined]
-            low = th.where(th.isinf(th.as_tensor(space.low)), -vec_normalize.clip_obs, low)  # type: ignore[attr-defined]
-            high = th.where(th.isinf(th.as_tensor(space.high)), vec_normalize.clip_obs, high)  # type: ignore[attr-defined]
-        return low, high
+            # VecNormalize leaves ``observation_space`` in raw units while the agent sees (obs - mean) / std
+            # clipped to ``clip_obs``; the statistics move, so only the clip bounds what it can ever see.
+            bound = th.full(self.observation_space.shape, float(vec_normalize.clip_obs))  # type: ignore[arg-type]
+            return -bound, bound
+        space = self.observation_space
+        return th.as_tensor(space.low, dtype=th.float32), th.as_tensor(space.high, dtype=th.float32)  # type: ignore[attr-defined]
 
     def imagined_obs_bounds(self) -> tuple[th.Tensor, th.Tensor]:
         """

@@ -8,6 +8,7 @@ variational GP head of ``svgp.py`` on its features, and the initialisation from 
 import itertools
 from collections.abc import Sequence
 from contextlib import AbstractContextManager
+from typing import Literal
 
 import torch as th
 from gymnasium import spaces
@@ -15,7 +16,7 @@ from torch import nn
 from torch.nn.utils import parametrize
 
 from sb3_bae.dynamics.base import DynamicsModel
-from sb3_bae.dynamics.svgp import VariationalGPHead, fit_variational_head
+from sb3_bae.dynamics.svgp import VariationalGPHead, check_variational, fit_variational_head
 
 __all__ = [
     "DeepKernelDynamics",
@@ -235,6 +236,12 @@ class DeepKernelDynamics(DynamicsModel):
         network, the outputscale of one output shrank to 0.02 after 80 noisy-Unichain transitions (the
         chain test in ``tests/test_deep_kernel.py``), which left unvisited states with the information gain
         of visited ones
+    :param variational: ``"gradient"``: ``q(v)`` is trained by Adam with the network and the GP's
+        hyperparameters; ``"closed_form"``: ``q(v)`` is set to its ELBO optimum for the current features before
+        every step (``VariationalGPHead.set_optimal_variational_distribution``). Measured on the noisy-chain test
+        (``tests/test_deep_kernel.py``): with the closed form the network fitted the collapsed bound so well
+        that unvisited states kept only 1.5x the information gain of visited ones (0.31 vs 0.20), against
+        more than 3x with ``"gradient"``, so ``"gradient"`` is the default here
     """
 
     def __init__(
@@ -259,12 +266,13 @@ class DeepKernelDynamics(DynamicsModel):
         jitter: float = 1e-6,
         state_features: bool = True,
         learn_outputscale: bool = False,
+        variational: Literal["closed_form", "gradient"] = "gradient",
     ) -> None:
         super().__init__(observation_space, action_space, learning_rate)
         if batch_size < 1:
             raise ValueError(f"batch_size must be positive, got {batch_size}")
-        if beta < 0:
-            raise ValueError(f"beta must be non-negative, got {beta}")
+        check_variational(variational, beta)
+        self.variational = variational
         if lengthscale_ratio <= 0:
             raise ValueError(f"lengthscale_ratio must be positive, got {lengthscale_ratio}")
         self.batch_size = batch_size
@@ -289,6 +297,7 @@ class DeepKernelDynamics(DynamicsModel):
             jitter=jitter,
         )
         self.head.kernel.raw_outputscale.requires_grad_(learn_outputscale)
+        self.head.train_variational_parameters(variational == "gradient")
         self._build_optimizer()  # also switches to eval mode: deterministic predictions until ``fit``
 
     @th.no_grad()
@@ -304,8 +313,17 @@ class DeepKernelDynamics(DynamicsModel):
         if not bool(self.head.initialized):
             self._initialize(inputs)
         assert self.optimizer is not None
+        closed_form = self.variational == "closed_form"
         return fit_variational_head(
-            self.head, self.feature_extractor, self.optimizer, inputs, targets, n_steps, self.batch_size, self.beta
+            self.head,
+            self.feature_extractor,
+            self.optimizer,
+            inputs,
+            targets,
+            n_steps,
+            self.batch_size,
+            self.beta,
+            closed_form,
         )
 
     def _frozen_contexts(self) -> list[AbstractContextManager]:

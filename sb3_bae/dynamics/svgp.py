@@ -7,6 +7,7 @@ The variational GP with its Gaussian likelihood is a head, ``VariationalGPHead``
 import math
 from collections.abc import Callable, Iterator
 from contextlib import AbstractContextManager, contextmanager
+from typing import Literal
 
 import torch as th
 from gymnasium import spaces
@@ -16,7 +17,15 @@ from torch.nn import functional as F
 from sb3_bae.dynamics.base import DynamicsModel
 from sb3_bae.dynamics.kernels import cholesky_with_jitter, inverse_softplus, make_kernel
 
-__all__ = ["SVGPDynamics", "VariationalGPHead", "fit_variational_head", "kmeans"]
+__all__ = ["SVGPDynamics", "VariationalGPHead", "check_variational", "fit_variational_head", "kmeans"]
+
+
+def check_variational(variational: str, beta: float) -> None:
+    """A ``ValueError`` for a ``variational`` setting or KL weight ``beta`` that the GP models do not support."""
+    if variational not in ("closed_form", "gradient"):
+        raise ValueError(f"variational must be 'closed_form' or 'gradient', got {variational!r}")
+    if beta < 0 or (variational == "closed_form" and beta == 0):
+        raise ValueError(f"beta must be positive (non-negative with variational='gradient'), got {beta}")
 
 
 def kmeans(points: th.Tensor, k: int, n_iterations: int = 20, generator: th.Generator | None = None) -> th.Tensor:
@@ -122,6 +131,11 @@ class VariationalGPHead(nn.Module):
         """Observation-noise variance per output, ``(n_outputs,)``."""
         return F.softplus(self.raw_noise) + self.min_noise
 
+    def train_variational_parameters(self, trainable: bool) -> None:
+        """Whether ``q(v)``'s parameters take gradient steps (False: they are set in closed form)."""
+        self.variational_mean.requires_grad_(trainable)
+        self.raw_variational_scale.requires_grad_(trainable)
+
     def noise_variance(self) -> th.Tensor:
         """``noise``, precomputed inside ``cached_factor()``."""
         return self._frozen_terms["noise"] if self._frozen_terms is not None else self.noise
@@ -147,6 +161,32 @@ class VariationalGPHead(nn.Module):
         raw.diagonal(dim1=-2, dim2=-1).copy_(inverse_softplus(scale_tril.diagonal(dim1=-2, dim2=-1)))
         self.variational_mean.copy_(th.as_tensor(mean).to(self.variational_mean))
         self.raw_variational_scale.copy_(raw)
+
+    @th.no_grad()
+    def set_optimal_variational_distribution(self, inputs: th.Tensor, targets: th.Tensor, beta: float = 1.0) -> None:
+        """
+        Set ``q(v)`` to the maximiser of the full-data ELBO for the current kernel, inducing points and noise
+        (Titsias, 2009), in closed form: with ``A = L^{-1} K_zx`` over all ``n`` points,
+        ``Sigma = (I + A A^T / (beta sigma^2))^{-1}`` and ``m = Sigma A y / (beta sigma^2)``. At this ``q`` the
+        ELBO equals Titsias' collapsed bound, and its gradient with respect to the other parameters (``q``
+        held fixed) is the collapsed bound's gradient. Computed in float64: ``A A^T`` grows with ``n``.
+
+        :param inputs: all inputs ``(n, input_dim)``
+        :param targets: all targets ``(n, n_outputs)``
+        :param beta: weight of the KL term of the ELBO
+        """
+        if beta <= 0:
+            raise ValueError(f"The closed-form q(v) needs beta > 0, got {beta}")
+        factor = self._inducing_factor().double()
+        cross = self.kernel(self.inducing_points, inputs.detach().to(self.inducing_points)).double()
+        projection = th.linalg.solve_triangular(factor, cross, upper=False)  # (n_outputs, m, n)
+        weight = 1.0 / (beta * self.noise.double())[:, None, None]
+        eye = th.eye(self.n_inducing, dtype=th.float64, device=factor.device)
+        precision_factor = th.linalg.cholesky(eye + weight * projection @ projection.mT)
+        covariance = th.cholesky_inverse(precision_factor)
+        weighted = weight * projection @ targets.detach().mT.double().unsqueeze(-1)  # (n_outputs, m, 1)
+        mean = (covariance @ weighted).squeeze(-1)
+        self.set_variational_distribution(mean.to(self.variational_mean), th.linalg.cholesky(covariance))
 
     @th.no_grad()
     def initialize_inducing(self, inputs: th.Tensor, max_points: int = 4096) -> None:
@@ -286,10 +326,16 @@ def fit_variational_head(
     n_steps: int,
     batch_size: int,
     beta: float = 1.0,
+    closed_form: bool = False,
 ) -> float:
     """
     Adam steps on the minibatch ELBO of a variational head on top of ``features`` (end to end when
     ``features`` has parameters in ``optimizer``).
+
+    With ``closed_form``, ``q(v)`` is not in the optimiser: before every step and after the last it is set to its
+    optimum on all the data (``set_optimal_variational_distribution``), so each step follows the gradient of
+    Titsias' collapsed bound with respect to the kernel, inducing points, noise and features. (Set only around
+    the steps, the stale ``q`` pulled the features of a deep kernel to a worse bound than Adam on everything.)
 
     :param head: the variational GP head
     :param features: map from model inputs to the head's inputs (identity for a plain SVGP)
@@ -299,14 +345,30 @@ def fit_variational_head(
     :param n_steps: number of gradient steps; with 0 the full-data loss is evaluated
     :param batch_size: minibatch size (the whole dataset when smaller)
     :param beta: weight of the KL term
+    :param closed_form: set ``q(v)`` in closed form at every step instead of training it
     :return: mean loss over the steps
     """
     n = inputs.shape[0]
+
+    def set_optimal_q() -> None:
+        # For the features predictions will use: a network's eval mode (no dropout).
+        was_training = isinstance(features, nn.Module) and features.training
+        if was_training:
+            features.eval()  # type: ignore[union-attr]
+        with th.no_grad():
+            head.set_optimal_variational_distribution(features(inputs), targets, beta)
+        if was_training:
+            features.train()  # type: ignore[union-attr]
+
+    if closed_form:
+        set_optimal_q()
     if n_steps == 0:
         with th.no_grad():
             return float(head.loss(features(inputs), targets, n, beta))
     total = 0.0
-    for _ in range(n_steps):
+    for step in range(n_steps):
+        if closed_form and step > 0:
+            set_optimal_q()
         if n > batch_size:
             index = th.randperm(n, device=inputs.device)[:batch_size]
             batch_inputs, batch_targets = inputs[index], targets[index]
@@ -317,6 +379,8 @@ def fit_variational_head(
         loss.backward()
         optimizer.step()
         total += float(loss.detach())
+    if closed_form:
+        set_optimal_q()
     return total / n_steps
 
 
@@ -342,6 +406,9 @@ class SVGPDynamics(DynamicsModel):
     :param noise: initial noise variance (normalised target units)
     :param min_noise: floor added to the noise variance
     :param jitter: constant added to the diagonal of ``K_zz``
+    :param variational: ``"closed_form"``: ``q(v)`` is set to its ELBO optimum around every fit (Titsias, 2009)
+        and the gradient steps train the kernel, the inducing points and the noise only; ``"gradient"``: ``q(v)``
+        is trained with them by Adam (the minibatch SVGP of Hensman et al., 2013)
     """
 
     def __init__(
@@ -359,14 +426,15 @@ class SVGPDynamics(DynamicsModel):
         noise: float = 0.1,
         min_noise: float = 1e-6,
         jitter: float = 1e-6,
+        variational: Literal["closed_form", "gradient"] = "closed_form",
     ) -> None:
         super().__init__(observation_space, action_space, learning_rate)
         if batch_size < 1:
             raise ValueError(f"batch_size must be positive, got {batch_size}")
-        if beta < 0:
-            raise ValueError(f"beta must be non-negative, got {beta}")
+        check_variational(variational, beta)
         self.batch_size = batch_size
         self.beta = beta
+        self.variational = variational
         self.head = VariationalGPHead(
             self.input_dim,
             self.obs_dim,
@@ -378,14 +446,16 @@ class SVGPDynamics(DynamicsModel):
             min_noise=min_noise,
             jitter=jitter,
         )
+        self.head.train_variational_parameters(variational == "gradient")
         self._build_optimizer()  # also switches to eval mode: deterministic predictions until ``fit``
 
     def _fit_normalized(self, inputs: th.Tensor, targets: th.Tensor, n_steps: int) -> float:
         if not bool(self.head.initialized):
             self.head.initialize_inducing(inputs)
         assert self.optimizer is not None
+        closed_form = self.variational == "closed_form"
         return fit_variational_head(
-            self.head, nn.Identity(), self.optimizer, inputs, targets, n_steps, self.batch_size, self.beta
+            self.head, nn.Identity(), self.optimizer, inputs, targets, n_steps, self.batch_size, self.beta, closed_form
         )
 
     def _frozen_contexts(self) -> list[AbstractContextManager]:

@@ -45,6 +45,10 @@ DEFAULT_SETTINGS: dict[str, Any] = {
 
 # Settings of ours for one dynamics model, over DEFAULT_SETTINGS.
 DYNAMICS_SETTINGS: dict[str, dict[str, Any]] = {
+    # The SVGP sets q(v) in closed form at every step (``variational="closed_form"``), so its steps train the
+    # kernel, inducing points and noise only; 10 per real step screened 6/6 Unichain-v0 seeds (median 77) and
+    # 4/4 Unichain100-v0 seeds (median 144.5) before the 20-seed runs in docs/results.
+    "svgp": {"model_train_steps": 10},
     # Measured on the noisy Unichain over 20 seeds (README, "Results"): with the fixed outputscale, 20 model
     # steps per real step solved 16/20 (10: 15/20); with the 0.5 box imagined trajectories drifted past the
     # left wall into never-seen states, and the 1.0 box solved 19/20. Worse on the noiseless Unichain100.
