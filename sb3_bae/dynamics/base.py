@@ -30,6 +30,18 @@ class Prediction(NamedTuple):
     aleatoric_var: th.Tensor
 
 
+class _FrozenUnits(NamedTuple):
+    """The normalisers' statistics, read once per ``frozen()`` block."""
+
+    input_mean: th.Tensor
+    input_std: th.Tensor
+    target_mean: th.Tensor
+    target_std: th.Tensor
+    target_var: th.Tensor
+    dtype: th.dtype
+    device: th.device
+
+
 class DynamicsModel(nn.Module, ABC):
     """
     Base class of the dynamics models BAE plans with.
@@ -61,6 +73,7 @@ class DynamicsModel(nn.Module, ABC):
         self.optimizer: th.optim.Optimizer | None = None
         # Inside ``frozen()``: inputs come from the planning loop, whose outputs are checked instead.
         self._is_frozen = False
+        self._frozen_units: _FrozenUnits | None = None
 
     def _build_optimizer(self) -> None:
         # Parameters a subclass keeps fixed (``requires_grad=False``) stay out of the optimiser.
@@ -172,10 +185,19 @@ class DynamicsModel(nn.Module, ABC):
             for context in self._frozen_contexts():
                 stack.enter_context(context)
             self._is_frozen = True
+            self._frozen_units = _FrozenUnits(
+                self.input_normalizer.mean,
+                self.input_normalizer.std,
+                self.target_normalizer.mean,
+                self.target_normalizer.std,
+                self.target_normalizer.std.pow(2),
+                self.dtype,
+                self.device,
+            )
             try:
                 yield
             finally:
-                self._is_frozen = False
+                self._is_frozen, self._frozen_units = False, None
 
     @th.no_grad()
     def predict(self, obs: th.Tensor, actions: th.Tensor) -> Prediction:
@@ -227,8 +249,26 @@ class DynamicsModel(nn.Module, ABC):
             dynamics function only, without observation noise (False)
         :return: ``(next_obs (batch, obs_dim), information_gain (batch,))``
         """
+        if self._frozen_units is not None:
+            return self._frozen_step(obs, actions, generator, aleatoric)
         prediction = self.predict(obs, actions)
         noise = th.randn(prediction.mean.shape, generator=generator, dtype=self.dtype, device=self.device)
         variance = prediction.epistemic_var + prediction.aleatoric_var if aleatoric else prediction.epistemic_var
         next_obs = prediction.mean + variance.sqrt() * noise
         return next_obs, gaussian_information_gain(prediction.epistemic_var, prediction.aleatoric_var)
+
+    def _frozen_step(
+        self, obs: th.Tensor, actions: th.Tensor, generator: th.Generator | None, aleatoric: bool
+    ) -> tuple[th.Tensor, th.Tensor]:
+        # ``step`` inside ``frozen()``: the same operations in the same order on tensors already on the model's
+        # device, with the normalisers' statistics read once per block instead of through module lookups.
+        units = self._frozen_units
+        assert units is not None
+        obs = obs.reshape(-1, self.obs_dim).to(units.dtype)
+        inputs = (th.cat([obs, self.action_encoder(actions, units.dtype)], dim=-1) - units.input_mean) / units.input_std
+        mean, epistemic_var, aleatoric_var = self._predict_normalized(inputs)
+        next_mean = obs + (mean * units.target_std + units.target_mean)
+        epistemic_var, aleatoric_var = epistemic_var * units.target_var, aleatoric_var * units.target_var
+        noise = th.randn(next_mean.shape, generator=generator, dtype=units.dtype, device=units.device)
+        variance = epistemic_var + aleatoric_var if aleatoric else epistemic_var
+        return next_mean + variance.sqrt() * noise, gaussian_information_gain(epistemic_var, aleatoric_var)
