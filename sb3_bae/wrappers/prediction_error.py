@@ -12,9 +12,16 @@ from torch import nn
 from torch.nn import functional as F
 
 from sb3_bae.dynamics.data import ActionEncoder, Normalizer
-from sb3_bae.wrappers.base import IntrinsicRewardVecEnv, check_number, check_positive_int
+from sb3_bae.wrappers.base import (
+    BonusModel,
+    IntrinsicRewardVecEnv,
+    check_bonus_spaces,
+    check_number,
+    check_positive_int,
+    check_venv,
+)
 
-__all__ = ["PredictionErrorBonus"]
+__all__ = ["PredictionErrorBonus", "PredictionErrorModel"]
 
 FEATURES = ("raw", "icm")
 
@@ -23,7 +30,7 @@ def _mlp(input_dim: int, output_dim: int, net_arch: Sequence[int]) -> nn.Sequent
     return nn.Sequential(*create_mlp(input_dim, output_dim, list(net_arch), nn.ReLU))
 
 
-class PredictionErrorBonus(IntrinsicRewardVecEnv):
+class PredictionErrorModel(BonusModel):
     """
     Reactive curiosity from the error of an online forward model (section 2.1):
     ``r^i = 1/2 ||f(phi(s), a) - phi(s')||^2`` and ``r = r^e + eta * r^i``, i.e. the paper's
@@ -41,9 +48,13 @@ class PredictionErrorBonus(IntrinsicRewardVecEnv):
       the features towards a constant (Burda et al., 2018).
 
     Because the bonus is an error, it stays high on transitions whose outcome is random: the "noisy TV"
-    of section 2.2. See ``sb3_bae.wrappers.base`` for the wrapper order and the training schedule.
+    of section 2.2. See ``sb3_bae.wrappers.base`` for the wrapper order and ``BonusModel`` for the training
+    schedule. ``PredictionErrorBonus`` (a ``VecEnv`` wrapper) and ``PredictionErrorBonusWrapper`` (a gymnasium
+    wrapper) hold one.
 
-    :param venv: the vectorised environment to wrap (put ``Monitor`` inside it)
+    :param observation_space: a flat ``Box``
+    :param action_space: ``Discrete`` or flat ``Box``
+    :param n_envs: transitions per call to ``observe`` (the number of environments of the wrapper)
     :param eta: bonus coefficient
     :param features: ``"raw"`` or ``"icm"``
     :param feature_dim: size of the ICM features (ignored for ``"raw"``)
@@ -52,7 +63,7 @@ class PredictionErrorBonus(IntrinsicRewardVecEnv):
     :param learning_rate: Adam learning rate
     :param buffer_size: replay buffer capacity in transitions
     :param batch_size: minibatch size of a model update
-    :param train_freq: update the model every ``train_freq`` calls to ``step``
+    :param train_freq: update the model every ``train_freq`` calls to ``observe``
     :param gradient_steps: minibatch updates per training round
     :param learning_starts: transitions collected before the first update (the bonus is zero until then)
     :param seed: seed of the networks' initialisation
@@ -61,7 +72,9 @@ class PredictionErrorBonus(IntrinsicRewardVecEnv):
 
     def __init__(
         self,
-        venv: VecEnv,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        n_envs: int = 1,
         eta: float = 1.0,
         features: str = "raw",
         feature_dim: int = 32,
@@ -89,7 +102,9 @@ class PredictionErrorBonus(IntrinsicRewardVecEnv):
         # +inf: no clipping
         check_number("clip_obs", clip_obs, positive=True, allow_inf=True)
         super().__init__(
-            venv,
+            observation_space,
+            action_space,
+            n_envs=n_envs,
             eta=eta,
             learning_rate=learning_rate,
             buffer_size=buffer_size,
@@ -184,3 +199,67 @@ class PredictionErrorBonus(IntrinsicRewardVecEnv):
         if inverse_losses:
             self.inverse_loss = float(np.mean(inverse_losses))
         return float(np.mean(forward_losses))
+
+
+class PredictionErrorBonus(IntrinsicRewardVecEnv):
+    """
+    The l2 prediction-error (or ICM) bonus as a ``VecEnv`` wrapper: ``r = r^e + eta * r^i`` with one
+    ``PredictionErrorModel`` for all the environments (see it for the bonus, ``IntrinsicRewardVecEnv`` for the
+    wrapper). The model's attributes (``forward_model``, ``obs_rms``, ``model_loss``, ...) are the wrapper's.
+
+    :param venv: the vectorised environment to wrap (put ``Monitor`` inside it)
+    :param eta: bonus coefficient
+    :param features: ``"raw"`` or ``"icm"``
+    :param feature_dim: size of the ICM features (ignored for ``"raw"``)
+    :param net_arch: hidden layer sizes of each network (forward, inverse and encoder)
+    :param clip_obs: clip normalised observations to this range
+    :param learning_rate: Adam learning rate
+    :param buffer_size: replay buffer capacity in transitions
+    :param batch_size: minibatch size of a model update
+    :param train_freq: update the model every ``train_freq`` calls to ``step``
+    :param gradient_steps: minibatch updates per training round
+    :param learning_starts: transitions collected before the first update (the bonus is zero until then)
+    :param seed: seed of the networks' initialisation
+    :param device: torch device of the networks
+    """
+
+    bonus_model: PredictionErrorModel
+
+    def __init__(
+        self,
+        venv: VecEnv,
+        eta: float = 1.0,
+        features: str = "raw",
+        feature_dim: int = 32,
+        net_arch: Sequence[int] = (64, 64),
+        clip_obs: float = 10.0,
+        learning_rate: float = 1e-3,
+        buffer_size: int = 100_000,
+        batch_size: int = 64,
+        train_freq: int = 1,
+        gradient_steps: int = 1,
+        learning_starts: int = 64,
+        seed: int | None = None,
+        device: th.device | str = "cpu",
+    ) -> None:
+        check_venv(type(self).__name__, venv)
+        check_bonus_spaces(type(self).__name__, venv.observation_space, venv.action_space)
+        model = PredictionErrorModel(
+            venv.observation_space,
+            venv.action_space,
+            n_envs=venv.num_envs,
+            eta=eta,
+            features=features,
+            feature_dim=feature_dim,
+            net_arch=net_arch,
+            clip_obs=clip_obs,
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            batch_size=batch_size,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            learning_starts=learning_starts,
+            seed=seed,
+            device=device,
+        )
+        super().__init__(venv, model)

@@ -6,20 +6,21 @@ from typing import Any
 
 import numpy as np
 import torch as th
+from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_bae.dynamics.bnn import BNNDynamics
 from sb3_bae.dynamics.data import TransitionDataset
-from sb3_bae.wrappers.base import IntrinsicRewardVecEnv, check_positive_int
+from sb3_bae.wrappers.base import BonusModel, IntrinsicRewardVecEnv, check_bonus_spaces, check_positive_int, check_venv
 
-__all__ = ["DEFAULT_BNN_KWARGS", "VIMEBonus"]
+__all__ = ["DEFAULT_BNN_KWARGS", "VIMEBonus", "VIMEModel"]
 
 # As in the original VIME: the posterior starts at the prior (std 0.5) and the likelihood noise is fixed, so
 # that a deterministic transition cannot drive the noise to zero and the information gain up without bound.
 DEFAULT_BNN_KWARGS: dict[str, Any] = {"prior_std": 0.5, "init_std": 0.5, "noise_std": 0.5}
 
 
-# Arguments of BNNDynamics that VIMEBonus sets itself
+# Arguments of BNNDynamics that VIMEModel sets itself
 _OWN_BNN_ARGUMENTS = ("observation_space", "action_space", "learning_rate", "batch_size")
 
 
@@ -31,13 +32,16 @@ def _check_bnn_kwargs(bnn_kwargs: Any) -> None:
     accepted = [name for name in inspect.signature(BNNDynamics.__init__).parameters if name != "self"]
     for key in bnn_kwargs:
         if key in _OWN_BNN_ARGUMENTS:
-            raise ValueError(f"bnn_kwargs[{key!r}]: pass it as VIMEBonus' own argument (or not at all), not in bnn_kwargs")
+            raise ValueError(
+                f"bnn_kwargs[{key!r}]: pass it as an argument of the VIME wrapper or VIMEModel "
+                "(or not at all), not in bnn_kwargs"
+            )
         if key not in accepted:
             options = sorted(set(accepted) - set(_OWN_BNN_ARGUMENTS))
             raise ValueError(f"bnn_kwargs: unknown BNNDynamics argument {key!r}; its arguments are {options}")
 
 
-class VIMEBonus(IntrinsicRewardVecEnv):
+class VIMEModel(BonusModel):
     """
     Variational Information Maximising Exploration, the paper's "VIME" baseline (eq. 1, section 2.1).
 
@@ -51,13 +55,16 @@ class VIMEBonus(IntrinsicRewardVecEnv):
 
     Unlike a prediction error, the information gain fades on transitions whose outcome is pure noise once
     the posterior has learnt the noise (section 2.2). See ``sb3_bae.wrappers.base`` for the wrapper order
-    and the training schedule.
+    and ``BonusModel`` for the training schedule. ``VIMEBonus`` (a ``VecEnv`` wrapper) and ``VIMEBonusWrapper``
+    (a gymnasium wrapper) hold one.
 
     The BNN trains on every stored transition (``fit`` with ``gradient_steps`` minibatch steps of
     ``batch_size``); once more than ``buffer_size`` transitions have been seen, on the most recent
     ``buffer_size`` only.
 
-    :param venv: the vectorised environment to wrap (put ``Monitor`` inside it)
+    :param observation_space: a flat ``Box``
+    :param action_space: ``Discrete`` or flat ``Box``
+    :param n_envs: transitions per call to ``observe`` (the number of environments of the wrapper)
     :param eta: bonus coefficient
     :param kl_window: number of recent KL values whose median normalises the bonus
     :param n_updates: update steps on a transition when computing its information gain
@@ -66,7 +73,7 @@ class VIMEBonus(IntrinsicRewardVecEnv):
     :param learning_rate: Adam learning rate of the BNN
     :param buffer_size: replay capacity in transitions
     :param batch_size: minibatch size of a BNN update
-    :param train_freq: update the BNN every ``train_freq`` calls to ``step``
+    :param train_freq: update the BNN every ``train_freq`` calls to ``observe``
     :param gradient_steps: minibatch updates per training round
     :param learning_starts: transitions collected before the first update (the bonus is zero until then)
     :param seed: seed of the BNN's initialisation and of the weight draws of the information gain
@@ -75,7 +82,9 @@ class VIMEBonus(IntrinsicRewardVecEnv):
 
     def __init__(
         self,
-        venv: VecEnv,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        n_envs: int = 1,
         eta: float = 1.0,
         kl_window: int = 128,
         n_updates: int = 1,
@@ -93,7 +102,9 @@ class VIMEBonus(IntrinsicRewardVecEnv):
         check_positive_int("n_updates", n_updates)
         _check_bnn_kwargs(bnn_kwargs)
         super().__init__(
-            venv,
+            observation_space,
+            action_space,
+            n_envs=n_envs,
             eta=eta,
             learning_rate=learning_rate,
             buffer_size=buffer_size,
@@ -122,7 +133,7 @@ class VIMEBonus(IntrinsicRewardVecEnv):
             self.generator.manual_seed(seed)
         self.dataset = self._new_dataset()
         self.recent_kl: deque[float] = deque(maxlen=kl_window)
-        self.last_information_gain = np.zeros(self.num_envs, dtype=np.float32)
+        self.last_information_gain = np.zeros(self.n_envs, dtype=np.float32)
 
     def _new_dataset(self) -> TransitionDataset:
         return self.dynamics.make_dataset(capacity=min(self.buffer_size, 1024))
@@ -138,7 +149,7 @@ class VIMEBonus(IntrinsicRewardVecEnv):
         dataset = self._new_dataset()
         dataset.add(
             buffer.observations.reshape(-1, self.obs_dim),
-            buffer.actions.reshape(buffer.buffer_size * self.num_envs, -1),
+            buffer.actions.reshape(buffer.buffer_size * self.n_envs, -1),
             buffer.next_observations.reshape(-1, self.obs_dim),
         )
         self.dataset = dataset
@@ -168,14 +179,14 @@ class VIMEBonus(IntrinsicRewardVecEnv):
         dones: np.ndarray | None = None,
         infos: list[dict[str, Any]] | None = None,
     ) -> np.ndarray:
-        self.last_information_gain = np.zeros(self.num_envs, dtype=np.float32)
+        self.last_information_gain = np.zeros(self.n_envs, dtype=np.float32)
         bonus = super().observe(obs, actions, next_obs, rewards, dones, infos)
         if infos is not None:
             for i, info in enumerate(infos):
                 info["information_gain"] = float(self.last_information_gain[i])
         return bonus
 
-    observe.__doc__ = IntrinsicRewardVecEnv.observe.__doc__
+    observe.__doc__ = BonusModel.observe.__doc__
 
     def _train(self, gradient_steps: int) -> float:
         return self.dynamics.fit(self._training_dataset(), gradient_steps)
@@ -189,3 +200,65 @@ class VIMEBonus(IntrinsicRewardVecEnv):
 
     def _set_extra_state(self, state: dict[str, Any]) -> None:
         self.recent_kl = deque(state["recent_kl"].tolist(), maxlen=self.kl_window)
+
+
+class VIMEBonus(IntrinsicRewardVecEnv):
+    """
+    The VIME bonus as a ``VecEnv`` wrapper: ``r = r^e + eta * KL / median(recent KL)`` with one ``VIMEModel``
+    for all the environments (see it for the bonus, ``IntrinsicRewardVecEnv`` for the wrapper). The model's
+    attributes (``dynamics``, ``recent_kl``, ``model_loss``, ...) are the wrapper's.
+
+    :param venv: the vectorised environment to wrap (put ``Monitor`` inside it)
+    :param eta: bonus coefficient
+    :param kl_window: number of recent KL values whose median normalises the bonus
+    :param n_updates: update steps on a transition when computing its information gain
+    :param bnn_kwargs: keyword arguments of ``BNNDynamics`` (``hidden_sizes``, ``prior_std``, ...), over
+        ``DEFAULT_BNN_KWARGS``
+    :param learning_rate: Adam learning rate of the BNN
+    :param buffer_size: replay capacity in transitions
+    :param batch_size: minibatch size of a BNN update
+    :param train_freq: update the BNN every ``train_freq`` calls to ``step``
+    :param gradient_steps: minibatch updates per training round
+    :param learning_starts: transitions collected before the first update (the bonus is zero until then)
+    :param seed: seed of the BNN's initialisation and of the weight draws of the information gain
+    :param device: torch device of the BNN
+    """
+
+    bonus_model: VIMEModel
+
+    def __init__(
+        self,
+        venv: VecEnv,
+        eta: float = 1.0,
+        kl_window: int = 128,
+        n_updates: int = 1,
+        bnn_kwargs: dict[str, Any] | None = None,
+        learning_rate: float = 1e-2,
+        buffer_size: int = 100_000,
+        batch_size: int = 64,
+        train_freq: int = 1,
+        gradient_steps: int = 1,
+        learning_starts: int = 64,
+        seed: int | None = None,
+        device: th.device | str = "cpu",
+    ) -> None:
+        check_venv(type(self).__name__, venv)
+        check_bonus_spaces(type(self).__name__, venv.observation_space, venv.action_space)
+        model = VIMEModel(
+            venv.observation_space,
+            venv.action_space,
+            n_envs=venv.num_envs,
+            eta=eta,
+            kl_window=kl_window,
+            n_updates=n_updates,
+            bnn_kwargs=bnn_kwargs,
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            batch_size=batch_size,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            learning_starts=learning_starts,
+            seed=seed,
+            device=device,
+        )
+        super().__init__(venv, model)
