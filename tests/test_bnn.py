@@ -233,3 +233,17 @@ def test_invalid_arguments_raise():
         BNNDynamics(OBS_2D, ACT_BOX, n_samples=1)
     with pytest.raises(ValueError):
         BNNDynamics(OBS_2D, ACT_BOX, noise_std=-1.0)
+
+
+def test_information_gain_stays_finite_after_fitting_on_a_constant_feature() -> None:
+    # VIME's case (issue 11): every fitted state had the same first coordinate; a new value of it used to be
+    # scaled by 1 / min_std = 1000 and the information gain overflowed to inf.
+    obs_space, action_space = spaces.Box(-np.inf, np.inf, (2,), np.float32), spaces.Discrete(3)
+    model = BNNDynamics(obs_space, action_space)
+    dataset = model.make_dataset()
+    obs = np.stack([np.full(8, 3.0), np.linspace(-1, 1, 8)], axis=1)
+    dataset.add(obs, np.arange(8) % 3, obs + 0.1)
+    model.fit(dataset, 5)
+    new_obs = th.tensor([[-2.0, 0.0]])
+    gain = model.transition_information_gain(new_obs, th.tensor([1]), new_obs + 0.1)
+    assert bool(th.isfinite(gain).all())

@@ -103,11 +103,12 @@ def test_dataset_state_dict_round_trip():
 
 def test_normalizer_fit_mask_floor_and_inverse():
     obs, _, _ = _random_transitions(1000, spaces.Discrete(2))
-    obs[:, 1] = 0.7  # a constant feature: its std must be floored, not zero
+    obs[:, 1] = 0.7  # a constant feature: centred, not scaled (dividing by a tiny std blows new values up)
     data = th.as_tensor(np.concatenate([obs, np.eye(2)[np.arange(1000) % 2]], axis=1), dtype=th.float32)
     normalizer = Normalizer(5, min_std=1e-3)
     normalizer.fit(data, th.tensor([True, True, True, False, False]))
-    np.testing.assert_allclose(normalizer.std[1].item(), 1e-3, rtol=1e-6)
+    np.testing.assert_allclose(normalizer.std[1].item(), 1.0)
+    np.testing.assert_allclose(normalizer.mean[1].item(), 0.7, rtol=1e-6)
     np.testing.assert_allclose(normalizer.mean[:3].numpy(), obs.mean(axis=0), rtol=1e-4, atol=1e-4)
     np.testing.assert_array_equal(normalizer.mean[3:].numpy(), [0.0, 0.0])  # masked one-hot columns untouched
     np.testing.assert_array_equal(normalizer.std[3:].numpy(), [1.0, 1.0])

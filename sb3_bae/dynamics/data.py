@@ -80,7 +80,8 @@ class Normalizer(nn.Module):
     Buffers, so that it travels with the model's ``state_dict``.
 
     :param dim: number of features
-    :param min_std: floor on the standard deviation (a constant feature must not blow up)
+    :param min_std: a feature with a smaller standard deviation is not scaled by ``fit`` (a constant feature
+        must not blow up), and ``update`` floors the standard deviation here
     """
 
     mean: th.Tensor
@@ -96,14 +97,18 @@ class Normalizer(nn.Module):
     def fit(self, data: th.Tensor, mask: th.Tensor | None = None) -> None:
         """
         Set the statistics to the mean and (population) standard deviation of ``data``; features where
-        ``mask`` is False stay unnormalised.
+        ``mask`` is False stay unnormalised, and features whose standard deviation is below ``min_std`` are
+        centred but not scaled.
 
         :param data: ``(n, dim)``
         :param mask: boolean ``(dim,)`` of the features to normalise, all if None
         """
         data = data.to(th.float64)
         mean = data.mean(0)
-        std = data.var(0, unbiased=False).sqrt().clamp_min(self.min_std) if data.shape[0] > 1 else th.ones_like(mean)
+        std = data.var(0, unbiased=False).sqrt() if data.shape[0] > 1 else th.ones_like(mean)
+        # A (near-)constant feature has no scale to normalise by: left unscaled, since dividing by the floor
+        # made a new value 1000x larger (a BNN's information gain overflowed to inf on such an input).
+        std = th.where(std < self.min_std, th.ones_like(std), std)
         if mask is not None:
             mask = mask.to(data.device)
             mean = th.where(mask, mean, th.zeros_like(mean))
