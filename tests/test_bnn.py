@@ -235,15 +235,23 @@ def test_invalid_arguments_raise():
         BNNDynamics(OBS_2D, ACT_BOX, noise_std=-1.0)
 
 
-def test_information_gain_stays_finite_after_fitting_on_a_constant_feature() -> None:
-    # VIME's case (issue 11): every fitted state had the same first coordinate; a new value of it used to be
-    # scaled by 1 / min_std = 1000 and the information gain overflowed to inf.
-    obs_space, action_space = spaces.Box(-np.inf, np.inf, (2,), np.float32), spaces.Discrete(3)
-    model = BNNDynamics(obs_space, action_space)
-    dataset = model.make_dataset()
-    obs = np.stack([np.full(8, 3.0), np.linspace(-1, 1, 8)], axis=1)
-    dataset.add(obs, np.arange(8) % 3, obs + 0.1)
-    model.fit(dataset, 5)
-    new_obs = th.tensor([[-2.0, 0.0]])
-    gain = model.transition_information_gain(new_obs, th.tensor([1]), new_obs + 0.1)
-    assert bool(th.isfinite(gain).all())
+def test_vime_bonus_stays_finite_after_fitting_on_a_constant_feature() -> None:
+    # Issue 11's repro: two envs that never reset, the same action; after the first fit the BNN's inputs had
+    # constant features, and a new value of one used to be divided by the 1e-3 floor: inf gain, NaN reward.
+    from stable_baselines3.common.vec_env import DummyVecEnv
+    from test_wrappers import OneStepEnv
+
+    from sb3_bae.wrappers import VIMEBonus
+
+    class NeverEnds(OneStepEnv):
+        def step(self, action):
+            obs, reward, _, truncated, info = super().step(action)
+            return obs, reward, False, truncated, info
+
+    venv = DummyVecEnv([NeverEnds, NeverEnds])
+    venv.seed(0)
+    bonus = VIMEBonus(venv, learning_starts=2, batch_size=2)
+    bonus.reset()
+    for _ in range(3):
+        _, rewards, _, _ = bonus.step(np.array([1, 1]))
+        assert np.isfinite(rewards).all() and np.isfinite(bonus.last_information_gain).all()
