@@ -59,13 +59,15 @@ def _distributions(module: str) -> set[str]:
     ("folder", "sections", "own"),
     [
         ("sb3_bae", ("install_requires", "cluster"), {"sb3_bae"}),
-        ("tests", ("install_requires", "dev"), {"sb3_bae", "conftest", "test_kernels"}),
+        ("tests", ("install_requires", "dev"), {"sb3_bae"}),
     ],
 )
 def test_every_import_is_declared(folder, sections, own):
     declared = _declared()
     allowed = set().union(*(declared[section] for section in sections))
     missing = {}
+    # Modules of the folder itself (tests import helpers from conftest and from one another).
+    own = own | {path.stem for path in (ROOT / folder).glob("*.py")}
     for module in sorted(_imported_modules(ROOT / folder) - own):
         distributions = _distributions(module)
         if not distributions & allowed:

@@ -7,7 +7,7 @@ sb3_bae/Unichain-v0:
   dynamics: svgp
   learning_rate: 0.001
   planning_epochs: 5
-  model_train_steps: 50
+  model_train_steps: 10
   gamma: 0.99
   learning_starts: 10
   n_imagined: 10
@@ -22,7 +22,7 @@ sb3_bae/Unichain100-v0:
   dynamics: svgp
   learning_rate: 0.001
   planning_epochs: 5
-  model_train_steps: 50
+  model_train_steps: 10
   gamma: 0.99
   learning_starts: 10
   n_imagined: 10
@@ -37,7 +37,7 @@ sb3_bae/MountainCarSparse-v0:
   dynamics: svgp
   learning_rate: 0.001
   planning_epochs: 5
-  model_train_steps: 50
+  model_train_steps: 10
   gamma: 0.99
   learning_starts: 50
   n_imagined: 10
@@ -52,7 +52,7 @@ sb3_bae/PointUMaze-v0:
   dynamics: svgp
   learning_rate: 0.001
   planning_epochs: 5
-  model_train_steps: 50
+  model_train_steps: 10
   gamma: 0.99
   learning_starts: 500
   n_imagined: 10
@@ -67,7 +67,7 @@ sb3_bae/PointMediumMaze-v0:
   dynamics: svgp
   learning_rate: 0.001
   planning_epochs: 5
-  model_train_steps: 50
+  model_train_steps: 10
   gamma: 0.99
   learning_starts: 500
   n_imagined: 10
