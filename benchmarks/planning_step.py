@@ -139,13 +139,13 @@ def main() -> None:
     print(f"env={args.env} K={args.n_imagined} J={args.horizon} model_train_steps={args.model_train_steps} "
           f"planning_epochs={args.planning_epochs} lr={args.learning_rate} n_data={args.n_data}; one torch thread, "
           f"{args.rounds} alternating processes per tree x {args.repeats} plans each (medians)\n")  # fmt: skip
+    if own_steps:
+        print(f"this tree's model fit steps: {own_steps}\n")
     header = "| dynamics | tree | fit (s) | imagine (s) | update (s) | active step (s) |"
     if len(trees) > 1:
         header += " this tree / baseline |"
     print(header)
     print("|---" * (header.count("|") - 1) + "|")
-    if own_steps:
-        print(f"this tree's model fit steps: {own_steps}\n")
     for dynamics in args.dynamics:
         runs: dict[str, list[dict[str, float]]] = {name: [] for name in trees}
         for round_index in range(args.rounds):
