@@ -1,8 +1,9 @@
 """How much a BAE method's solved count depends on its random stream rather than on the algorithm.
 
-Runs a method with the suite's runner (one episode, stop at the goal) on seeds 0..N-1, with one extra torch
-draw before ``learn``: the same algorithm and settings, another stream of random numbers. Comparing the solved
-counts of the normal and the shifted runs of one tree, and of two trees, tells seed noise from a regression.
+Runs a method with the suite's runner (one episode, stop at the goal) on seeds 0..N-1, with ``--extra-draws``
+(default 1) extra torch draws before ``learn``: the same algorithm and settings, another stream of random
+numbers. Comparing the solved counts of the normal and the shifted runs of one tree, and of two trees, tells
+seed noise from a regression.
 Works on any checkout whose ``sb3_bae`` the ``PYTHONPATH`` points at (e.g. a baseline worktree)::
 
     OMP_NUM_THREADS=1 PYTHONPATH=/tmp/baseline python benchmarks/stream_sensitivity.py bae_deep_kernel \\
@@ -23,6 +24,7 @@ def main() -> None:
     parser.add_argument("out", help="JSON-lines file, appended to (seeds already in it are skipped)")
     parser.add_argument("--seeds", type=int, default=20)
     parser.add_argument("--timesteps", type=int, default=200)
+    parser.add_argument("--extra-draws", type=int, default=1, help="torch draws before learn (another stream each)")
     args = parser.parse_args()
     th.set_num_threads(1)
 
@@ -32,7 +34,7 @@ def main() -> None:
     learn = bae_ppo.BAEPPO.learn
 
     def shifted_learn(self, *learn_args, **learn_kwargs):
-        th.rand(1)  # one extra draw: every later torch draw comes from another part of the stream
+        th.rand(args.extra_draws)  # extra draws: every later torch draw comes from another part of the stream
         return learn(self, *learn_args, **learn_kwargs)
 
     bae_ppo.BAEPPO.learn = shifted_learn
