@@ -482,6 +482,7 @@ def test_no_warm_up_warning_when_continuing_past_the_warm_up():
         ({"imagined_sampling": "mean"}, "imagined_sampling"),
         ({"termination_fn": 3}, "termination_fn"),
         ({"dynamics": 3}, "dynamics"),
+        ({"dynamics_kwargs": [("n_inducing", 4)]}, "dynamics_kwargs"),
     ],
 )
 def test_more_bad_arguments_name_the_argument(kwargs, match):

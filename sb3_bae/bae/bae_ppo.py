@@ -203,6 +203,8 @@ class BAEPPO(PPO):
             raise ValueError(f"termination_fn must be a callable or None, got {termination_fn!r}")
         if imagined_sampling not in ("predictive", "epistemic"):
             raise ValueError(f"imagined_sampling must be 'predictive' or 'epistemic', got {imagined_sampling!r}")
+        if dynamics_kwargs is not None and not isinstance(dynamics_kwargs, dict):
+            raise ValueError(f"dynamics_kwargs must be a dict or None, got {type(dynamics_kwargs).__name__}")
         if not isinstance(dynamics, (str, DynamicsModel)):
             raise ValueError(f"dynamics must be a model name or a DynamicsModel instance, got {type(dynamics).__name__}")
         self.dynamics_name_or_model = dynamics
