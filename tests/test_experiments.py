@@ -77,7 +77,7 @@ def test_summarize_numbers():
     assert a["mean s / run"] == "2" and a["fit_seconds"] == "2"
     b = dict(zip(header, rows["b"], strict=True))
     assert b["solved"] == "0/1" and b["median steps to goal"] == "-" and b["fit_seconds"] == "-"
-    assert b["mean final coverage (90% MC s.e.)"] == "0.500 +- 0.000"
+    assert b["mean final coverage (90% MC s.e.)"] == "0.500 +- n/a"  # one seed: no standard error
 
 
 def test_cli(tmp_path, capsys):

@@ -319,7 +319,7 @@ def summarize(results: Iterable[RunResult]) -> str:
             _format(float(np.median(steps)) if len(steps) else None, 4),
             _format(float(np.mean(steps)) if len(steps) else None, 4),
             f"{np.median(coverage):.3f}",
-            f"{np.mean(coverage):.3f} +- {_mc_error(coverage):.3f}",
+            f"{np.mean(coverage):.3f} +- " + (f"{_mc_error(coverage):.3f}" if len(coverage) > 1 else "n/a"),
             f"{np.mean([run.wall_seconds for run in runs]):.3g}",
         ]
         for name in extra_names:
