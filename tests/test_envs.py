@@ -20,6 +20,7 @@ def test_registrations():
         "sb3_bae/MountainCarSparse-v0": 400,
         "sb3_bae/PointUMaze-v0": 4000,
         "sb3_bae/PointMediumMaze-v0": 5000,
+        "sb3_bae/PointOpenMediumMaze-v0": 5000,
     }
     assert set(ENV_IDS) == set(expected)
     register_envs()  # idempotent: a second call changes nothing

@@ -4,15 +4,21 @@ The paper's environments, registered with gymnasium under the ``sb3_bae/`` names
 Every setting is a ``gym.make`` keyword argument; the time limit T is the registration's
 ``max_episode_steps`` (gymnasium's ``TimeLimit``), so ``gym.make(env_id, max_episode_steps=...)`` overrides it.
 
-=============================  ===============================================================  =====
-id                             setting (paper)                                                  T
-=============================  ===============================================================  =====
-``sb3_bae/Unichain-v0``        50 states, observation noise N(0, 0.01), spawn state 2            200
-``sb3_bae/Unichain100-v0``     100 states, noiseless, spawn state 1                              400
-``sb3_bae/MountainCarSparse-v0``  discrete Mountain Car, -1 per step, +100 at the goal          400
-``sb3_bae/PointUMaze-v0``      gymnasium-robotics PointMaze U-maze, reward 1 at the goal         4000
-``sb3_bae/PointMediumMaze-v0``  gymnasium-robotics PointMaze medium maze, reward 1 at the goal  5000
-=============================  ===============================================================  =====
+==================================  ==========================================================================  =====
+id                                  setting (paper)                                                             T
+==================================  ==========================================================================  =====
+``sb3_bae/Unichain-v0``             50 states, observation noise N(0, 0.01), spawn state 2                      200
+``sb3_bae/Unichain100-v0``          100 states, noiseless, spawn state 1                                        400
+``sb3_bae/MountainCarSparse-v0``    discrete Mountain Car, -1 per step, +100 at the goal                        400
+``sb3_bae/PointUMaze-v0``           PointMaze U-maze (gymnasium-robotics' U_MAZE), reward 1 at the goal         4000
+``sb3_bae/PointMediumMaze-v0``      gymnasium-robotics' corridor-style MEDIUM_MAZE, reward 1 at the goal        5000
+``sb3_bae/PointOpenMediumMaze-v0``  the paper's medium maze: 8 x 8 open room, columns and wall ledges,          5000
+                                    start and goal in opposite corners, reward 1 at the goal
+==================================  ==========================================================================  =====
+
+The mazes take ``maze_size_scaling`` (the side of one cell, gymnasium-robotics' argument; default 1): the
+calibration of the reactive methods against the paper at several sizes is in
+``docs/results/maze_calibration/README.md``.
 """
 
 from typing import Any
@@ -48,6 +54,7 @@ _REGISTRATIONS: dict[str, tuple[str, dict[str, Any], int]] = {
     "sb3_bae/MountainCarSparse-v0": ("sb3_bae.envs.mountain_car:MountainCarSparseEnv", {}, 400),
     "sb3_bae/PointUMaze-v0": ("sb3_bae.envs.maze:PointMazeSparseEnv", {"maze_name": "umaze"}, 4000),
     "sb3_bae/PointMediumMaze-v0": ("sb3_bae.envs.maze:PointMazeSparseEnv", {"maze_name": "medium"}, 5000),
+    "sb3_bae/PointOpenMediumMaze-v0": ("sb3_bae.envs.maze:PointMazeSparseEnv", {"maze_name": "medium_open"}, 5000),
 }
 
 ENV_IDS: tuple[str, ...] = tuple(_REGISTRATIONS)

@@ -2,6 +2,7 @@
 
 import contextlib
 import copy
+import functools
 import io
 import math
 import os
@@ -13,8 +14,11 @@ from gymnasium import spaces
 
 __all__ = ["MAZE_MAPS", "PointMazeSparseEnv", "maze_xy_to_cell"]
 
-# gymnasium-robotics map notation: 1 wall, 0 free, "r" reset cell, "g" goal cell. The layouts are
-# gymnasium-robotics' U_MAZE and MEDIUM_MAZE with the start and the goal fixed at opposite ends.
+# gymnasium-robotics map notation: 1 wall, 0 free, "r" reset cell, "g" goal cell. "umaze" and "medium" are
+# gymnasium-robotics' U_MAZE and MEDIUM_MAZE (a corridor maze) with the start and the goal fixed at opposite
+# ends; "medium_open" is the paper's medium maze (section 5.3, appendix D.3): a square open room, 8 x 8 cells
+# inside the walls, with four single-cell columns and three two-cell ledges from the walls, start and goal
+# in opposite corners (issue 15).
 MAZE_MAPS: dict[str, list[list[int | str]]] = {
     "umaze": [
         [1, 1, 1, 1, 1],
@@ -32,6 +36,18 @@ MAZE_MAPS: dict[str, list[list[int | str]]] = {
         [1, 0, 1, 0, 0, 1, 0, 1],
         [1, 0, 0, 0, 1, 0, "g", 1],
         [1, 1, 1, 1, 1, 1, 1, 1],
+    ],
+    "medium_open": [
+        [1, 1, 1, 1, 1, 1, 1, 1, 1, 1],
+        [1, "r", 0, 0, 0, 1, 0, 0, 0, 1],
+        [1, 0, 0, 0, 0, 1, 0, 0, 0, 1],
+        [1, 0, 0, 1, 0, 0, 0, 1, 0, 1],
+        [1, 1, 1, 0, 0, 0, 0, 0, 0, 1],
+        [1, 0, 0, 0, 0, 1, 0, 0, 0, 1],
+        [1, 0, 1, 0, 0, 0, 0, 1, 1, 1],
+        [1, 0, 0, 0, 0, 0, 0, 0, 0, 1],
+        [1, 0, 0, 0, 0, 0, 0, 0, "g", 1],
+        [1, 1, 1, 1, 1, 1, 1, 1, 1, 1],
     ],
 }
 
@@ -57,6 +73,30 @@ def maze_xy_to_cell(
     return min(max(row, 0), n_rows * resolution - 1), min(max(col, 0), n_cols * resolution - 1)
 
 
+@functools.cache
+def _point_maze_class() -> type:
+    """
+    gymnasium-robotics' ``PointMazeEnv`` with ``maze_size_scaling`` as a constructor argument: ``PointMazeEnv``
+    passes ``maze_size_scaling=1`` to ``MazeEnv`` itself, so a class between the two in the MRO replaces it.
+    Built on first use so that importing this module does not import gymnasium-robotics.
+    """
+    # gymnasium-robotics' import prints a notice about Adroit reward versions to stderr, which does not concern us
+    with contextlib.redirect_stderr(io.StringIO()):
+        from gymnasium_robotics.envs.maze.maze_v4 import MazeEnv
+        from gymnasium_robotics.envs.maze.point_maze import PointMazeEnv
+
+    class _ScaledMazeEnv(MazeEnv):
+        def __init__(self, **kwargs: Any) -> None:
+            super().__init__(**{**kwargs, "maze_size_scaling": self._cell_size})
+
+    class ScaledPointMazeEnv(PointMazeEnv, _ScaledMazeEnv):
+        def __init__(self, maze_size_scaling: float = 1.0, **kwargs: Any) -> None:
+            self._cell_size = float(maze_size_scaling)
+            super().__init__(**kwargs)
+
+    return ScaledPointMazeEnv
+
+
 class PointMazeSparseEnv(gym.Env[np.ndarray, np.ndarray]):
     """
     gymnasium-robotics' PointMaze (a force-actuated ball) with a fixed start, a fixed goal at the opposite end,
@@ -66,38 +106,51 @@ class PointMazeSparseEnv(gym.Env[np.ndarray, np.ndarray]):
     (``MAZE_MAPS``). The goal is the centre of the goal cell (gymnasium-robotics' goal noise is removed so
     the goal is the same in every episode, which is why it is left out of the observation); the start is the
     centre of the reset cell plus gymnasium-robotics' uniform noise of ``+- reset_noise`` cells per axis.
-    The goal counts as reached within 0.45 of its centre (gymnasium-robotics' threshold).
+    The goal counts as reached within 0.45 of its centre (gymnasium-robotics' threshold, which does not
+    grow with the cell size).
+
+    ``maze_size_scaling`` is the side of one maze cell in the simulation's units (gymnasium-robotics' argument
+    of that name): the walls, the arena and the start noise grow with it, while the ball, its speed limit,
+    the force per action and the goal radius stay the same, so a larger cell makes the same map take more
+    steps to cross.
 
     Observation: flat ``float32`` ``(x, y, vx, vy)``; action: 2-d force in ``[-1, 1]``. ``info["xy"]`` holds
     the ball's position and ``info["is_success"]`` whether the goal was reached. For metrics the map is kept
     as ``maze_map`` (with ``cell_size`` and ``xy_to_cell``).
 
-    :param maze_name: ``"umaze"`` or ``"medium"`` (keys of ``MAZE_MAPS``)
+    :param maze_name: a key of ``MAZE_MAPS``: ``"umaze"``, ``"medium"`` (gymnasium-robotics' corridor-style
+        medium maze) or ``"medium_open"`` (the paper's open medium room with columns and ledges)
     :param reset_noise: half-width of the uniform start-position noise, in cells
+    :param maze_size_scaling: side of one maze cell (gymnasium-robotics' ``maze_size_scaling``), positive
     :param render_mode: as in gymnasium-robotics (``"human"``, ``"rgb_array"``, ``"depth_array"``)
     """
 
     metadata = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": 50}
 
-    def __init__(self, maze_name: str = "umaze", reset_noise: float = 0.25, render_mode: str | None = None) -> None:
+    def __init__(
+        self,
+        maze_name: str = "umaze",
+        reset_noise: float = 0.25,
+        render_mode: str | None = None,
+        maze_size_scaling: float = 1.0,
+    ) -> None:
         if maze_name not in MAZE_MAPS:
             raise ValueError(f"Unknown maze_name {maze_name!r}, expected one of {sorted(MAZE_MAPS)}")
         if not 0 <= reset_noise < 0.5:
             raise ValueError(f"reset_noise must be in [0, 0.5) cells, got {reset_noise}")
-        # Imported here so that registering (and importing sb3_bae) does not pay gymnasium-robotics' import;
-        # its import prints a notice about Adroit reward versions to stderr, which does not concern us
-        with contextlib.redirect_stderr(io.StringIO()):
-            from gymnasium_robotics.envs.maze.point_maze import PointMazeEnv
-
+        if not maze_size_scaling > 0:
+            raise ValueError(f"maze_size_scaling must be positive, got {maze_size_scaling}")
         self.maze_name = maze_name
         self.maze_map = copy.deepcopy(MAZE_MAPS[maze_name])
         self.reset_noise = float(reset_noise)
         self.render_mode = render_mode
-        self._maze_env = PointMazeEnv(
+        # Built on first use so that registering (and importing sb3_bae) does not pay gymnasium-robotics' import
+        self._maze_env = _point_maze_class()(
             maze_map=self.maze_map,
             render_mode=render_mode,
             reward_type="sparse",
             continuing_task=False,
+            maze_size_scaling=float(maze_size_scaling),
         )
         # Not a constructor argument: gymnasium-robotics would forward it to MuJoCo
         self._maze_env.position_noise_range = self.reset_noise
