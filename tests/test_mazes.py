@@ -66,7 +66,9 @@ def test_open_medium_maze_registration():
     assert env.spec.max_episode_steps == 5000
     base = env.unwrapped
     assert isinstance(base, PointMazeSparseEnv)
-    assert base.maze_map == MAZE_MAPS["medium_open"] and base.cell_size == 1.0
+    # Registered at the calibrated cell size (docs/results/maze_calibration)
+    assert base.maze_map == MAZE_MAPS["medium_open"] and base.cell_size == 0.5
+    np.testing.assert_allclose(base.goal_xy, [0.5 * 3.5, -0.5 * 3.5])
     _, info = env.reset(seed=0)
     assert base.xy_to_cell(info["xy"]) == (1, 1) and base.xy_to_cell(base.goal_xy) == (8, 8)
     tracker = make_coverage_tracker(env)

@@ -13,11 +13,11 @@ id                                  setting (paper)                             
 ``sb3_bae/PointUMaze-v0``           PointMaze U-maze (gymnasium-robotics' U_MAZE), reward 1 at the goal         4000
 ``sb3_bae/PointMediumMaze-v0``      gymnasium-robotics' corridor-style MEDIUM_MAZE, reward 1 at the goal        5000
 ``sb3_bae/PointOpenMediumMaze-v0``  the paper's medium maze: 8 x 8 open room, columns and wall ledges,          5000
-                                    start and goal in opposite corners, reward 1 at the goal
+                                    start and goal in opposite corners, cell size 0.5, reward 1 at the goal
 ==================================  ==========================================================================  =====
 
-The mazes take ``maze_size_scaling`` (the side of one cell, gymnasium-robotics' argument; default 1): the
-calibration of the reactive methods against the paper at several sizes is in
+The mazes take ``maze_size_scaling`` (the side of one cell, gymnasium-robotics' argument; 1 unless the table
+says otherwise): the calibration of the reactive methods against the paper at several sizes is in
 ``docs/results/maze_calibration/README.md``.
 """
 
@@ -54,7 +54,12 @@ _REGISTRATIONS: dict[str, tuple[str, dict[str, Any], int]] = {
     "sb3_bae/MountainCarSparse-v0": ("sb3_bae.envs.mountain_car:MountainCarSparseEnv", {}, 400),
     "sb3_bae/PointUMaze-v0": ("sb3_bae.envs.maze:PointMazeSparseEnv", {"maze_name": "umaze"}, 4000),
     "sb3_bae/PointMediumMaze-v0": ("sb3_bae.envs.maze:PointMazeSparseEnv", {"maze_name": "medium"}, 5000),
-    "sb3_bae/PointOpenMediumMaze-v0": ("sb3_bae.envs.maze:PointMazeSparseEnv", {"maze_name": "medium_open"}, 5000),
+    # Cell size 0.5: where pi-Entropy solves the paper's fraction of seeds (docs/results/maze_calibration, issue 15)
+    "sb3_bae/PointOpenMediumMaze-v0": (
+        "sb3_bae.envs.maze:PointMazeSparseEnv",
+        {"maze_name": "medium_open", "maze_size_scaling": 0.5},
+        5000,
+    ),
 }
 
 ENV_IDS: tuple[str, ...] = tuple(_REGISTRATIONS)
