@@ -61,3 +61,15 @@ sb3_bae/PointMediumMaze-v0:
   ent_coef: 0.02
   callback:
   - sb3_bae.metrics.CoverageCallback
+sb3_bae/PointOpenMediumMaze-v0:
+  n_timesteps: 5000
+  policy: MlpPolicy
+  n_steps: 40
+  batch_size: 40
+  n_epochs: 10
+  learning_rate: 0.0003
+  gamma: 0.99
+  gae_lambda: 0.95
+  ent_coef: 0.02
+  callback:
+  - sb3_bae.metrics.CoverageCallback

@@ -21,3 +21,7 @@ sb3_bae/PointMediumMaze-v0:
   n_timesteps: 5000
   callback:
   - sb3_bae.metrics.CoverageCallback
+sb3_bae/PointOpenMediumMaze-v0:
+  n_timesteps: 5000
+  callback:
+  - sb3_bae.metrics.CoverageCallback
