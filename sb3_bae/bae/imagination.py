@@ -17,7 +17,7 @@ from gymnasium import spaces
 from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.policies import ActorCriticPolicy
 
-from sb3_bae.bae.policies import log_prob_and_values, sample_actions, to_env_actions
+from sb3_bae.bae.policies import action_bounds, log_prob_and_values, sample_actions, to_env_actions
 from sb3_bae.dynamics.base import DynamicsModel
 
 __all__ = ["ImaginationStats", "ImaginedRewardFn", "NonFiniteImaginationError", "TerminationFn", "imagine"]
@@ -111,11 +111,13 @@ def imagine(
     terminated = th.zeros(n_trajectories, dtype=th.bool, device=device)
     obs = start_obs
     model_device = dynamics.device
+    # Hoisted out of the loop: the action bounds do not change while imagining.
+    bounds = action_bounds(policy, th.float32, device)
     with th.no_grad(), dynamics.frozen():
         for step in range(horizon):
             states[step] = obs
             actions = sample_actions(policy, obs)
-            model_actions = to_env_actions(policy, actions)
+            model_actions = to_env_actions(policy, actions, bounds)
             next_obs, gain = dynamics.step(obs.to(model_device), model_actions.to(model_device), aleatoric=aleatoric)
             next_obs, gain = next_obs.to(device, th.float32), gain.to(device, th.float32)
             # Checked after the loop (a check here would synchronise at every step). NaN survives the clipping

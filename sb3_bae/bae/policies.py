@@ -14,7 +14,7 @@ from gymnasium import spaces
 from stable_baselines3.common.distributions import CategoricalDistribution, DiagGaussianDistribution
 from stable_baselines3.common.policies import ActorCriticPolicy
 
-__all__ = ["MlpPolicy", "log_prob_and_values", "sample_actions", "to_env_actions"]
+__all__ = ["MlpPolicy", "action_bounds", "log_prob_and_values", "sample_actions", "to_env_actions"]
 
 MlpPolicy = ActorCriticPolicy
 
@@ -73,7 +73,17 @@ def log_prob_and_values(policy: ActorCriticPolicy, obs: th.Tensor, actions: th.T
     return (-0.5 * z.pow(2) - log_std - 0.5 * math.log(2.0 * math.pi)).sum(-1), values
 
 
-def to_env_actions(policy: ActorCriticPolicy, actions: th.Tensor) -> th.Tensor:
+def action_bounds(policy: ActorCriticPolicy, dtype: th.dtype, device: th.device) -> tuple[th.Tensor, th.Tensor] | None:
+    """The ``Box`` bounds of the policy's action space as tensors (None for other spaces), for ``to_env_actions``."""
+    space = policy.action_space
+    if not isinstance(space, spaces.Box):
+        return None
+    return th.as_tensor(space.low, dtype=dtype, device=device), th.as_tensor(space.high, dtype=dtype, device=device)
+
+
+def to_env_actions(
+    policy: ActorCriticPolicy, actions: th.Tensor, bounds: tuple[th.Tensor, th.Tensor] | None = None
+) -> th.Tensor:
     """
     Policy actions in the environment's units, as SB3's ``collect_rollouts`` sends them to the env: a squashed
     policy's ``[-1, 1]`` rescaled to the ``Box`` bounds, any other ``Box`` action clipped to them, ``Discrete``
@@ -81,13 +91,12 @@ def to_env_actions(policy: ActorCriticPolicy, actions: th.Tensor) -> th.Tensor:
 
     :param policy: the actor-critic (its ``action_space`` gives the bounds)
     :param actions: a batch of policy actions
+    :param bounds: ``action_bounds(policy, ...)`` computed once by a caller in a loop; read from the space if None
     :return: the same batch in env units
     """
-    space = policy.action_space
-    if not isinstance(space, spaces.Box):
+    if not isinstance(policy.action_space, spaces.Box):
         return actions
-    low = th.as_tensor(space.low, dtype=actions.dtype, device=actions.device)
-    high = th.as_tensor(space.high, dtype=actions.dtype, device=actions.device)
+    low, high = bounds if bounds is not None else action_bounds(policy, actions.dtype, actions.device)  # type: ignore[misc]
     if policy.squash_output:
         return low + 0.5 * (actions + 1.0) * (high - low)
     return th.maximum(th.minimum(actions, high), low)

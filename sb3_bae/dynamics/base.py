@@ -71,8 +71,7 @@ class DynamicsModel(nn.Module, ABC):
         self.input_normalizer = Normalizer(self.input_dim)
         self.target_normalizer = Normalizer(self.obs_dim)
         self.optimizer: th.optim.Optimizer | None = None
-        # Inside ``frozen()``: inputs come from the planning loop, whose outputs are checked instead.
-        self._is_frozen = False
+        # Set inside ``frozen()`` only: inputs then come from the planning loop, whose outputs are checked instead.
         self._frozen_units: _FrozenUnits | None = None
 
     def _build_optimizer(self) -> None:
@@ -110,7 +109,7 @@ class DynamicsModel(nn.Module, ABC):
     def _prepare(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """``(obs, normalised inputs)`` for a prediction: checked, except inside ``frozen()``."""
         obs = th.as_tensor(obs, device=self.device).reshape(-1, self.obs_dim).to(self.dtype)
-        if self._is_frozen:
+        if self._frozen_units is not None:
             return obs, self._encode(obs, th.as_tensor(actions, device=self.device))
         return obs, self.encode(obs, actions)
 
@@ -122,18 +121,21 @@ class DynamicsModel(nn.Module, ABC):
         :param dataset: real transitions
         :return: ``(inputs (n, input_dim), targets (n, obs_dim))``
         """
+        raw_inputs, raw_targets = self._raw_data(dataset)
+        return self.input_normalizer(raw_inputs), self.target_normalizer(raw_targets)
+
+    def _raw_data(self, dataset: TransitionDataset) -> tuple[th.Tensor, th.Tensor]:
+        """Unnormalised inputs ``[s, enc(a)]`` and targets ``s' - s`` of every transition."""
         obs = dataset.observations.to(self.device, self.dtype)
         raw_inputs = th.cat([obs, self.action_encoder(dataset.actions.to(self.device), self.dtype)], dim=-1)
-        targets = dataset.next_observations.to(self.device, self.dtype) - obs
-        return self.input_normalizer(raw_inputs), self.target_normalizer(targets)
+        return raw_inputs, dataset.next_observations.to(self.device, self.dtype) - obs
 
     def _fit_statistics(self, dataset: TransitionDataset) -> None:
-        obs = dataset.observations.to(self.device, self.dtype)
-        encoded = self.action_encoder(dataset.actions.to(self.device), self.dtype)
+        raw_inputs, raw_targets = self._raw_data(dataset)
         mask = th.ones(self.input_dim, dtype=th.bool)
         mask[self.obs_dim :] = self.action_encoder.normalize
-        self.input_normalizer.fit(th.cat([obs, encoded], dim=-1), mask)
-        self.target_normalizer.fit(dataset.next_observations.to(self.device, self.dtype) - obs)
+        self.input_normalizer.fit(raw_inputs, mask)
+        self.target_normalizer.fit(raw_targets)
 
     def fit(self, dataset: TransitionDataset, n_steps: int) -> float:
         """
@@ -184,7 +186,6 @@ class DynamicsModel(nn.Module, ABC):
         with th.no_grad(), ExitStack() as stack:
             for context in self._frozen_contexts():
                 stack.enter_context(context)
-            self._is_frozen = True
             self._frozen_units = _FrozenUnits(
                 self.input_normalizer.mean,
                 self.input_normalizer.std,
@@ -197,7 +198,7 @@ class DynamicsModel(nn.Module, ABC):
             try:
                 yield
             finally:
-                self._is_frozen, self._frozen_units = False, None
+                self._frozen_units = None
 
     @th.no_grad()
     def predict(self, obs: th.Tensor, actions: th.Tensor) -> Prediction:
