@@ -29,7 +29,7 @@ def main() -> None:
     th.set_num_threads(1)
 
     from sb3_bae.bae import bae_ppo
-    from sb3_bae.experiments import exploration
+    from sb3_bae.experiments.runner import run_single
 
     learn = bae_ppo.BAEPPO.learn
 
@@ -46,7 +46,7 @@ def main() -> None:
     for seed in range(args.seeds):
         if seed in done:
             continue
-        result = exploration.run_single(args.method, args.env_id, seed, args.timesteps, stop_at_goal=True)
+        result = run_single(args.method, args.env_id, seed, args.timesteps, stop_at_goal=True)
         with open(args.out, "a") as file:
             file.write(
                 json.dumps({"seed": seed, "steps_to_goal": result.steps_to_goal, "coverage": result.coverage[-1]}) + "\n"

@@ -14,7 +14,7 @@ from sb3_bae.experiments.aggregate import (
     pad_curve,
     summarize_group,
 )
-from sb3_bae.experiments.exploration import RunResult
+from sb3_bae.experiments.results import RunResult
 
 ENV = "sb3_bae/Unichain-v0"
 
@@ -167,3 +167,15 @@ def test_main_says_which_runs_it_leaves_out(tmp_path, capsys):
     captured = capsys.readouterr()
     assert "1 run(s)" in captured.err and "other settings" in captured.err
     assert (suite / "results.md").read_text() == markdown_table([long])
+
+
+def test_phase_seconds_in_the_table():
+    runs = [make_result("bae_svgp", s, [0.5, 1.0]) for s in range(2)]
+    for run, fit in zip(runs, (1.0, 3.0), strict=True):
+        run.extras = {"time_fit": fit, "time_imagine": 4.0, "time_update": 0.5, "note": "text", "flag": True}
+    row = summarize_group(runs)
+    assert row.mean_phase_seconds == {"fit": 2.0, "imagine": 4.0, "update": 0.5}
+    table = markdown_table([*runs, make_result("random", 0, [0.1])])
+    assert "| fit 2, imagine 4, update 0.5 |" in table
+    random_row = next(line for line in table.splitlines() if "| Random |" in line)
+    assert random_row.rstrip().endswith("| - |")  # no timed phases

@@ -5,11 +5,12 @@ import numpy as np
 import pytest
 from stable_baselines3.common.callbacks import BaseCallback
 
-from sb3_bae.experiments import methods_reactive
-from sb3_bae.experiments.methods_reactive import PPO_SETTINGS, train_ppo_entropy, train_ppo_l2, train_ppo_vime
+from sb3_bae.experiments.runner import get_runner
+from sb3_bae.experiments.settings import ENTROPY_COEF, PPO_SETTINGS
 from sb3_bae.wrappers import PredictionErrorBonus, VIMEBonus, find_bonus_wrapper
 
-RUNNERS = {"entropy": train_ppo_entropy, "l2": train_ppo_l2, "vime": train_ppo_vime}
+RUNNERS = {"entropy": get_runner("ppo_entropy"), "l2": get_runner("ppo_l2"), "vime": get_runner("ppo_vime")}
+train_ppo_entropy, train_ppo_l2 = RUNNERS["entropy"], RUNNERS["l2"]
 BONUS = {"entropy": None, "l2": PredictionErrorBonus, "vime": VIMEBonus}
 
 
@@ -46,7 +47,7 @@ def test_runner_protocol(name: str) -> None:
     if BONUS[name] is None:
         assert extras == {}
         assert callback.wrapper is None
-        assert callback.settings["ent_coef"] == methods_reactive.ENTROPY_COEF
+        assert callback.settings["ent_coef"] == ENTROPY_COEF
     else:
         assert isinstance(callback.wrapper, BONUS[name])
         assert callback.settings["ent_coef"] == PPO_SETTINGS["ent_coef"]

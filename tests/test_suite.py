@@ -8,9 +8,10 @@ import types
 import psutil
 import pytest
 
-from sb3_bae.experiments import exploration
+from sb3_bae.experiments import results as experiment_results
 from sb3_bae.experiments import suite as suite_module
-from sb3_bae.experiments.exploration import load_results, run_id, run_single
+from sb3_bae.experiments.results import load_results, run_id
+from sb3_bae.experiments.runner import run_single
 from sb3_bae.experiments.suite import (
     curve_path,
     kwargs_for_method,
@@ -45,7 +46,7 @@ def test_plan_jobs():
     assert {job.total_timesteps for job in jobs if job.env_id == ENV} == {200}
     assert {job.total_timesteps for job in jobs if job.env_id != ENV} == {400}
     job = jobs[0]
-    assert job.key == exploration.run_key(job.method, job.env_id, job.seed, job.total_timesteps, {}, {}, True)
+    assert job.key == experiment_results.run_key(job.method, job.env_id, job.seed, job.total_timesteps, {}, {}, True)
     with pytest.raises(ValueError, match="Unknown method"):
         plan_jobs(["dqn"], [ENV], [0])
 

@@ -5,7 +5,7 @@ import pytest
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from sb3_bae.experiments.aggregate import curve_band
-from sb3_bae.experiments.exploration import RunResult
+from sb3_bae.experiments.results import RunResult
 from sb3_bae.experiments.tensorboard import (
     aggregate_dir,
     aggregate_tag,

@@ -19,9 +19,8 @@ import sb3_bae.zoo
 from sb3_bae import BAEPPO
 from sb3_bae.common.random_agent import RandomAgent
 from sb3_bae.envs import ENV_IDS
-from sb3_bae.experiments.exploration import METHODS
-from sb3_bae.experiments.methods_bae import DEFAULT_SETTINGS, DYNAMICS_SETTINGS, PAPER_SETTINGS
-from sb3_bae.experiments.methods_reactive import ENTROPY_COEF, PPO_SETTINGS
+from sb3_bae.experiments.methods import METHODS
+from sb3_bae.experiments.settings import DEFAULT_SETTINGS, DYNAMICS_SETTINGS, ENTROPY_COEF, PAPER_SETTINGS, PPO_SETTINGS
 from sb3_bae.metrics import CoverageCallback
 from sb3_bae.train import with_default_conf_file
 from sb3_bae.wrappers import IntrinsicRewardLogger, PredictionErrorBonus, VIMEBonus
@@ -42,7 +41,7 @@ def test_files_are_the_generated_configs(algo):
     # One source of truth: the YAML on disk is what sb3_bae.zoo.configs generates (python -m sb3_bae.zoo)
     assert config_path(algo) == CONFIGS / f"{algo}.yml"
     assert _load(algo) == build_configs(algo)
-    assert ZOO_METHODS[algo].experiment_method in METHODS
+    assert METHODS[ZOO_METHODS[algo].name] is ZOO_METHODS[algo]
 
 
 @pytest.mark.parametrize("algo", sorted(BAE_FILES))

@@ -13,7 +13,6 @@ Command line (reads ``<suite>/runs.jsonl``, writes ``results.md`` and one ``<env
 
 import argparse
 import dataclasses
-import math
 import os
 import sys
 from collections.abc import Iterable, Sequence
@@ -21,10 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
-from sb3_bae.experiments.exploration import RunResult, load_results
+from sb3_bae.experiments.methods import method_label
+from sb3_bae.experiments.results import RunResult, load_results, mc_standard_error
 
 __all__ = [
-    "METHOD_LABELS",
     "CurveBand",
     "EnvSummary",
     "aggregate",
@@ -35,26 +34,10 @@ __all__ = [
     "latest_results",
     "main",
     "markdown_table",
-    "mc_standard_error",
     "pad_curve",
     "plot_env",
     "summarize_group",
 ]
-
-# The paper's names of the methods, for tables and legends
-METHOD_LABELS: dict[str, str] = {
-    "random": "Random",
-    "ppo_entropy": "pi-Entropy",
-    "ppo_l2": "l2 Error",
-    "ppo_vime": "VIME",
-    "bae_ensemble": "BAE DeepEns",
-    "bae_svgp": "BAE GP",
-    "bae_deep_kernel": "BAE DK",
-    "bae_exact_gp": "BAE ExactGP",
-}
-
-# The confidence level of the tables: 90 %, two-sided normal quantile
-MC_Z = 1.645
 
 
 def env_slug(env_id: str) -> str:
@@ -116,19 +99,6 @@ def curve_band(curves: Sequence[Sequence[float]], length: int | None = None) -> 
     return CurveBand(np.arange(1, length + 1), median, lower, upper, len(curves))
 
 
-def mc_standard_error(values: Sequence[float]) -> float | None:
-    """
-    The 90 % Monte Carlo standard error of a mean, ``1.645 * sd / sqrt(n)`` with the sample standard deviation.
-
-    :param values: one value per seed
-    :return: the half-width, ``None`` for fewer than two values (no sample standard deviation exists)
-    """
-    values = np.asarray(values, dtype=float)
-    if len(values) < 2:
-        return None
-    return MC_Z * float(np.std(values, ddof=1)) / math.sqrt(len(values))
-
-
 def format_mean_error(mean: float, error: float | None, spec: str, error_spec: str | None = None) -> str:
     """
     :param mean: a mean
@@ -156,6 +126,8 @@ class EnvSummary:
     :param n_solved: seeds that reached the goal
     :param median_steps_to_goal: median steps to goal over the solved seeds (``None`` if none)
     :param mean_seconds: mean wall seconds per run
+    :param mean_phase_seconds: mean seconds per run of each phase the runners timed (``time_<phase>`` extras:
+        ``fit``, ``imagine``, ``update`` for BAE, ``bonus`` and ``model_fit`` for the bonus wrappers)
     """
 
     env_id: str
@@ -168,6 +140,16 @@ class EnvSummary:
     n_solved: int
     median_steps_to_goal: float | None
     mean_seconds: float
+    mean_phase_seconds: dict[str, float] = dataclasses.field(default_factory=dict)
+
+
+def _phase_seconds(runs: Sequence[RunResult]) -> dict[str, float]:
+    phases: dict[str, list[float]] = {}
+    for run in runs:
+        for name, value in run.extras.items():
+            if name.startswith("time_") and isinstance(value, (int, float)) and not isinstance(value, bool):
+                phases.setdefault(name.removeprefix("time_"), []).append(float(value))
+    return {phase: float(np.mean(values)) for phase, values in phases.items()}
 
 
 def summarize_group(runs: Sequence[RunResult]) -> EnvSummary:
@@ -191,6 +173,7 @@ def summarize_group(runs: Sequence[RunResult]) -> EnvSummary:
         n_solved=len(steps),
         median_steps_to_goal=float(np.median(steps)) if steps else None,
         mean_seconds=float(np.mean([run.wall_seconds for run in runs])),
+        mean_phase_seconds=_phase_seconds(runs),
     )
 
 
@@ -221,15 +204,12 @@ def latest_results(results: Iterable[RunResult]) -> list[RunResult]:
     return list(latest.values())
 
 
-def _label(method: str) -> str:
-    return METHOD_LABELS.get(method, method)
-
-
 def markdown_table(results: Iterable[RunResult]) -> str:
     """
     The paper's table: per (env, method), mean +- 90 % MC standard error at termination of the coverage and the
     cumulative extrinsic return (``n/a`` for a single seed, which has no standard error), seeds solved and the
-    median steps to goal over the solved seeds.
+    median steps to goal over the solved seeds, the mean seconds per run and, where the runners timed them, the
+    mean seconds per run of each phase (BAE: fit / imagine / update).
 
     :param results: runs
     :return: a Markdown table
@@ -243,6 +223,7 @@ def markdown_table(results: Iterable[RunResult]) -> str:
         "solved",
         "median steps to goal",
         "s / run",
+        "of which (s / run)",
     ]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for env_id, methods in group_results(results).items():
@@ -251,13 +232,14 @@ def markdown_table(results: Iterable[RunResult]) -> str:
             steps = "-" if row.median_steps_to_goal is None else f"{row.median_steps_to_goal:g}"
             cells = [
                 env_id,
-                _label(method),
+                method_label(method),
                 str(row.n),
                 format_mean_error(row.coverage_mean, row.coverage_error, ".3f"),
                 format_mean_error(row.return_mean, row.return_error, ".3g", ".2g"),
                 f"{row.n_solved}/{row.n}",
                 steps,
                 f"{row.mean_seconds:.3g}",
+                ", ".join(f"{phase} {seconds:.3g}" for phase, seconds in row.mean_phase_seconds.items()) or "-",
             ]
             lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
@@ -283,7 +265,7 @@ def plot_env(env_id: str, methods: dict[str, list[RunResult]], path: str | os.Pa
         length = max(run.total_timesteps for run in runs)
         for ax, attribute in zip(axes, ("coverage", "returns")):
             band = curve_band([getattr(run, attribute) for run in runs], length)
-            (line,) = ax.plot(band.steps, band.median, label=f"{_label(method)} (n={band.n})")
+            (line,) = ax.plot(band.steps, band.median, label=f"{method_label(method)} (n={band.n})")
             ax.fill_between(band.steps, band.lower, band.upper, color=line.get_color(), alpha=0.2, linewidth=0)
     axes[0].set(xlabel="real steps", ylabel="coverage (fraction of states visited)", ylim=(0, 1.02))
     axes[1].set(xlabel="real steps", ylabel="cumulative extrinsic return")

@@ -43,7 +43,7 @@ from stable_baselines3.common.logger import Image, TensorBoardOutputFormat
 import sb3_bae  # noqa: F401  (registers the environments)
 from sb3_bae.bae import BAEPPO
 from sb3_bae.envs.unichain import UnichainEnv
-from sb3_bae.experiments.methods_bae import bae_settings
+from sb3_bae.experiments.settings import bae_settings
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure

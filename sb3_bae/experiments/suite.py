@@ -1,15 +1,15 @@
 """
-Experiment suites: methods x envs x seeds in parallel processes, on top of ``exploration.run_single``.
+Experiment suites: methods x envs x seeds in parallel processes, on top of ``runner.run_single``.
 
 Each run follows the paper's protocol by default: one episode of the env's time limit T, ending at the first
 step that reaches the goal (``--no-stop-at-goal`` runs on to T). A suite folder ``--out`` holds::
 
-    runs.jsonl                             one RunResult per finished run (the format of exploration.load_results)
+    runs.jsonl                             one RunResult per finished run (the format of results.load_results)
     curves/<env>/<method>_<seed>_<id>.csv  per-step curves: step, coverage, return, solved, steps_to_goal
     results.md, <env>.png                  the table and the plots (``aggregate.py``; ``--report-dir`` moves them)
     runs/<env>/<method>_<seed>_<id>/ ...   TensorBoard dashboards (``tensorboard.py``; ``--tensorboard-log`` moves them)
 
-``<id>`` is the run's identity (``exploration.run_id`` of its ``run_key``: method, env, seed, timesteps, kwargs,
+``<id>`` is the run's identity (``results.run_id`` of its ``run_key``: method, env, seed, timesteps, kwargs,
 stop at goal), so runs with other settings write other files. A run is finished once its line is in
 ``runs.jsonl``: the line is appended last, in one write, after the run's CSV and TensorBoard run. Rerunning the
 same command after an interruption skips the finished runs and does the others; it first cuts away a last line
@@ -28,7 +28,7 @@ back to the driver, which writes every file; every node needs sb3-bae installed)
     ray start --head                  # on the head node; `ray start --address=<head>:6379` on the others
     python -m sb3_bae.experiments.suite ... --backend ray --ray-address auto --out results/unichain
 
-(also installed as the console script ``sb3-bae-suite``).
+(also installed as the console script ``sb3-bae-suite``; ``python -m sb3_bae.experiments.exploration`` is an alias).
 """
 
 import argparse
@@ -51,16 +51,9 @@ from typing import Any
 import numpy as np
 
 from sb3_bae.experiments.aggregate import aggregate, env_slug, markdown_table
-from sb3_bae.experiments.exploration import (
-    METHODS,
-    RunResult,
-    default_timesteps,
-    get_runner,
-    load_results,
-    run_id,
-    run_key,
-    run_single,
-)
+from sb3_bae.experiments.methods import METHODS, get_method
+from sb3_bae.experiments.results import RunResult, load_results, run_id, run_key
+from sb3_bae.experiments.runner import default_timesteps, run_single
 from sb3_bae.experiments.tensorboard import METRICS, RUN_TAGS, read_run, run_dir, write_dashboards, write_run
 
 __all__ = [
@@ -92,7 +85,7 @@ class Job:
     """
     One run to do.
 
-    :param method: a key of ``exploration.METHODS``
+    :param method: a key of ``methods.METHODS``
     :param env_id: env id
     :param seed: seed
     :param total_timesteps: real steps
@@ -118,7 +111,7 @@ class Job:
 
     @property
     def run_id(self) -> str:
-        """The short identity in the names of the run's files (``exploration.run_id`` of ``key``)."""
+        """The short identity in the names of the run's files (``results.run_id`` of ``key``)."""
         return run_id(self.key)
 
 
@@ -162,7 +155,7 @@ def plan_jobs(
     :return: the jobs, env by env, method by method, seed by seed
     """
     for method in methods:
-        get_runner(method)  # fail fast on an unknown or unavailable method
+        get_method(method).load_runner()  # fail fast on an unknown or unavailable method
     env_kwargs = dict(env_kwargs or {})
     jobs = []
     for env_id in env_ids:
@@ -425,7 +418,7 @@ def run_suite(
     """
     Run every (env, method, seed) not yet finished in ``out``, then aggregate all of them.
 
-    :param methods: method names (keys of ``exploration.METHODS``)
+    :param methods: method names (keys of ``methods.METHODS``)
     :param env_ids: env ids
     :param seeds: seeds
     :param out: suite folder (see the module docstring)
@@ -492,8 +485,7 @@ def run_suite(
 
 def add_grid_arguments(parser: argparse.ArgumentParser) -> None:
     """
-    The grid arguments shared by the suite and the exploration command: methods, envs, seeds, parallel
-    processes, timesteps, env and method kwargs.
+    The grid arguments: methods, envs, seeds, parallel processes, timesteps, env and method kwargs.
 
     :param parser: the command's parser
     """
@@ -534,7 +526,11 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--out", required=True, help="suite folder (results, curves, default report and dashboards)")
     parser.add_argument("--report-dir", default=None, help="folder of results.md and the plots (default: --out)")
     parser.add_argument("--tensorboard-log", default="", help="TensorBoard root (default: <out>/runs; 'none' for none)")
-    parser.add_argument("--no-stop-at-goal", action="store_true", help="run on to T after reaching the goal")
+    goal = parser.add_mutually_exclusive_group()
+    goal.add_argument(
+        "--stop-at-goal", dest="stop_at_goal", action="store_true", default=True, help="end each run at the goal (default)"
+    )
+    goal.add_argument("--no-stop-at-goal", dest="stop_at_goal", action="store_false", help="run on to T after the goal")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     results = run_suite(
@@ -547,7 +543,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         backend=args.backend,
         env_kwargs=args.env_kwargs,
         method_kwargs=args.method_kwargs,
-        stop_at_goal=not args.no_stop_at_goal,
+        stop_at_goal=args.stop_at_goal,
         tensorboard_log=None if args.tensorboard_log.lower() == "none" else args.tensorboard_log,
         report_dir=args.report_dir,
         ray_address=args.ray_address,

@@ -27,7 +27,7 @@ from tensorboard.plugins.custom_scalar import layout_pb2
 from torch.utils.tensorboard import SummaryWriter
 
 from sb3_bae.experiments.aggregate import curve_band, env_slug, group_results
-from sb3_bae.experiments.exploration import RunResult, run_id
+from sb3_bae.experiments.results import RunResult, run_id
 
 __all__ = [
     "LAYOUT_TAG",

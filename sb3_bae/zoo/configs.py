@@ -1,10 +1,12 @@
 """
-The RL Zoo hyperparameter files under ``zoo_configs/``, generated from the experiment runners' settings.
+The RL Zoo hyperparameter files under ``zoo_configs/``, generated from the method table and the experiments'
+settings.
 
-One source of truth: the BAE entries come from ``methods_bae.bae_settings`` (``PAPER_SETTINGS``: the paper's
-warm-up T_warm, K and J, plus our defaults), the reactive baselines' from ``methods_reactive.PPO_SETTINGS``,
-``ENTROPY_COEF`` and ``WRAPPER_SETTINGS``, and ``n_timesteps`` is each env's time limit T (one episode, the
-paper's protocol). The YAML files are written by::
+One source of truth: one file per method of ``sb3_bae.experiments.methods.METHODS`` that has a Zoo algorithm;
+the method's own keyword arguments (its dynamics model, pi-Entropy's ``ent_coef``, the bonus wrapper) over
+``settings.bae_settings`` (``PAPER_SETTINGS``: the paper's warm-up T_warm, K and J, plus our defaults) or the
+reactive baselines' ``settings.PPO_SETTINGS`` and ``WRAPPER_SETTINGS``; ``n_timesteps`` is each env's time
+limit T (one episode, the paper's protocol). The YAML files are written by::
 
     python -m sb3_bae.zoo            # (re)writes zoo_configs/*.yml
 
@@ -25,10 +27,10 @@ import yaml
 
 import sb3_bae  # noqa: F401  (registers the environments)
 from sb3_bae.envs import ENV_IDS
-from sb3_bae.experiments.methods_bae import bae_settings
-from sb3_bae.experiments.methods_reactive import ENTROPY_COEF, PPO_SETTINGS, WRAPPER_SETTINGS
+from sb3_bae.experiments.methods import Method, zoo_methods
+from sb3_bae.experiments.settings import PPO_SETTINGS, WRAPPER_SETTINGS, bae_settings
 
-__all__ = ["CONFIG_DIR", "ZOO_METHODS", "ZooMethod", "build_config", "build_configs", "config_path", "main", "write_configs"]
+__all__ = ["CONFIG_DIR", "ZOO_METHODS", "build_config", "build_configs", "config_path", "main", "write_configs"]
 
 # zoo_configs/ at the repository root (next to the sb3_bae package)
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "zoo_configs"
@@ -38,39 +40,8 @@ BAE_LOG_EVERY = 10
 _BONUS_LOGGER = "sb3_bae.wrappers.IntrinsicRewardLogger"
 
 
-class ZooMethod:
-    """
-    One method as the Zoo sees it: an algorithm name in ``rl_zoo3.ALGOS`` with its own YAML file.
-
-    :param algo: the Zoo algorithm name (also the file name ``<algo>.yml`` and the log sub-folder)
-    :param experiment_method: the matching method of ``sb3_bae.experiments.exploration.METHODS``
-    :param description: the paper's name of the method
-    """
-
-    def __init__(self, algo: str, experiment_method: str, description: str) -> None:
-        self.algo = algo
-        self.experiment_method = experiment_method
-        self.description = description
-
-    def __repr__(self) -> str:
-        return f"ZooMethod({self.algo!r}, {self.experiment_method!r}, {self.description!r})"
-
-
-ZOO_METHODS: dict[str, ZooMethod] = {
-    method.algo: method
-    for method in [
-        ZooMethod("bae_ppo", "bae_svgp", "BAE GP (BAEPPO with an SVGP)"),
-        ZooMethod("bae_ppo_dk", "bae_deep_kernel", "BAE DK (BAEPPO with a deep-kernel SVGP)"),
-        ZooMethod("bae_ppo_ensemble", "bae_ensemble", "BAE DeepEns (BAEPPO with a deep ensemble, JRD)"),
-        ZooMethod("ppo", "ppo_entropy", "pi-Entropy (PPO with an entropy bonus)"),
-        ZooMethod("ppo_l2", "ppo_l2", "l2 Error (PPO + PredictionErrorBonus)"),
-        ZooMethod("ppo_vime", "ppo_vime", "VIME (PPO + VIMEBonus)"),
-        ZooMethod("random", "random", "Random (uniform actions)"),
-    ]
-}
-
-_BAE_DYNAMICS = {"bae_ppo": "svgp", "bae_ppo_dk": "deep_kernel", "bae_ppo_ensemble": "ensemble"}
-_BONUS_WRAPPERS = {"ppo_l2": "sb3_bae.wrappers.PredictionErrorBonus", "ppo_vime": "sb3_bae.wrappers.VIMEBonus"}
+# Zoo algorithm name -> method (the methods of the table that have a YAML file)
+ZOO_METHODS: dict[str, Method] = zoo_methods()
 
 
 def _plain(value: Any) -> Any:
@@ -98,22 +69,25 @@ def build_config(algo: str, env_id: str) -> dict[str, Any]:
     if n_timesteps is None:
         raise ValueError(f"{env_id} has no time limit T")
     config: dict[str, Any] = {"n_timesteps": int(n_timesteps)}
-    if algo in _BAE_DYNAMICS:
-        config.update(policy="MlpPolicy", dynamics=_BAE_DYNAMICS[algo], **bae_settings(env_id, _BAE_DYNAMICS[algo]))
+    method = ZOO_METHODS[algo]
+    kwargs = dict(method.kwargs)
+    if method.dynamics is not None:
+        dynamics = kwargs.pop("dynamics")
+        config.update(policy="MlpPolicy", dynamics=dynamics, **bae_settings(env_id, dynamics, **kwargs))
         # Logging only: BAEPPO dumps its logs (TensorBoard) every n_steps real steps; without real_update the
         # real rollout buffer (and its batch_size) is unused, so this changes nothing else
         config["n_steps"] = config["batch_size"] = BAE_LOG_EVERY
         config["callback"] = [_COVERAGE]
-    elif algo == "random":
+    elif method.name == "random":
         # RandomAgent has no policy network: no ``policy`` key
         config["callback"] = [_COVERAGE]
     else:
-        config.update(policy="MlpPolicy", **PPO_SETTINGS)
-        if algo == "ppo":
-            config["ent_coef"] = ENTROPY_COEF
+        bonus = kwargs.pop("bonus", None)
+        config.update(policy="MlpPolicy", **{**PPO_SETTINGS, **kwargs})
+        if bonus is None:
             config["callback"] = [_COVERAGE]
         else:
-            config["vec_env_wrapper"] = [{_BONUS_WRAPPERS[algo]: dict(WRAPPER_SETTINGS)}]
+            config["vec_env_wrapper"] = [{bonus: dict(WRAPPER_SETTINGS)}]
             config["callback"] = [_COVERAGE, _BONUS_LOGGER]
     return _plain(config)
 

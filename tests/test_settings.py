@@ -1,6 +1,6 @@
 """bae_settings: our defaults, then the dynamics model's, then the paper's per-env values, then overrides."""
 
-from sb3_bae.experiments.methods_bae import DEFAULT_SETTINGS, DYNAMICS_SETTINGS, PAPER_SETTINGS, bae_settings
+from sb3_bae.experiments.settings import DEFAULT_SETTINGS, DYNAMICS_SETTINGS, PAPER_SETTINGS, bae_settings
 
 
 def test_settings_are_layered_in_order() -> None:

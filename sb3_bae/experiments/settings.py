@@ -1,0 +1,82 @@
+"""
+The experiments' hyperparameters: the paper's per-environment planning settings, ours where the paper gives
+none, and those of the reactive baselines.
+
+A leaf module (no torch, no SB3): the runners, the method table and the Zoo configs all read their settings
+from here, so a YAML file and a suite run of the same method get the same values.
+"""
+
+from typing import Any
+
+__all__ = [
+    "DEFAULT_SETTINGS",
+    "DYNAMICS_SETTINGS",
+    "ENTROPY_COEF",
+    "PAPER_SETTINGS",
+    "PPO_SETTINGS",
+    "WRAPPER_SETTINGS",
+    "bae_settings",
+]
+
+# The paper's planning settings per environment (section 5, appendix D): warm-up T_warm, K, J.
+PAPER_SETTINGS: dict[str, dict[str, Any]] = {
+    "sb3_bae/Unichain-v0": {"learning_starts": 10, "n_imagined": 10, "horizon": 200},
+    "sb3_bae/Unichain100-v0": {"learning_starts": 10, "n_imagined": 10, "horizon": 200},
+    "sb3_bae/MountainCarSparse-v0": {"learning_starts": 50, "n_imagined": 10, "horizon": 100},
+    "sb3_bae/PointUMaze-v0": {"learning_starts": 500, "n_imagined": 10, "horizon": 20},
+    "sb3_bae/PointMediumMaze-v0": {"learning_starts": 500, "n_imagined": 10, "horizon": 20},
+    "sb3_bae/PointOpenMediumMaze-v0": {"learning_starts": 500, "n_imagined": 10, "horizon": 20},
+}
+
+# Settings of ours where the paper gives none, shared by every BAE variant.
+DEFAULT_SETTINGS: dict[str, Any] = {
+    "learning_rate": 1e-3,
+    "planning_epochs": 5,
+    "model_train_steps": 50,
+    "gamma": 0.99,
+}
+
+# Settings of ours for one dynamics model, over DEFAULT_SETTINGS.
+DYNAMICS_SETTINGS: dict[str, dict[str, Any]] = {
+    # The SVGP sets q(v) in closed form at every step (``variational="closed_form"``), so its steps train the
+    # kernel, inducing points and noise only; 10 per real step screened 6/6 Unichain-v0 seeds (median 77) and
+    # 4/4 Unichain100-v0 seeds (median 144.5) before the 20-seed runs in docs/results.
+    "svgp": {"model_train_steps": 10},
+    # Measured on the noisy Unichain over 20 seeds (docs/results/deep_kernel_tuning.md): with the fixed
+    # outputscale, 20 model steps per real step solved 16/20 (10: 15/20); with the 0.5 box imagined
+    # trajectories drifted past the left wall into never-seen states, and the 1.0 box solved 19/20.
+    "deep_kernel": {"model_train_steps": 20, "imagined_obs_margin": 1.0},
+}
+
+# PPO settings shared by the reactive baselines. The paper runs one episode per experiment (e.g. Unichain
+# T=200), so PPO must update within it: an update every 40 real steps (40 divides all the paper's T).
+PPO_SETTINGS: dict[str, Any] = {
+    "n_steps": 40,
+    "batch_size": 40,
+    "n_epochs": 10,
+    "learning_rate": 3e-4,
+    "gamma": 0.99,
+    "gae_lambda": 0.95,
+    "ent_coef": 0.0,
+}
+
+# pi-Entropy's entropy coefficient (the paper gives no value); l2 Error and VIME keep 0 so that the bonus
+# alone drives exploration.
+ENTROPY_COEF = 0.02
+
+# Bonus-wrapper settings of the runners, over the wrappers' own defaults.
+WRAPPER_SETTINGS: dict[str, Any] = {"learning_starts": 16}
+
+
+def bae_settings(env_id: str, dynamics: str | None = None, **overrides: Any) -> dict[str, Any]:
+    """
+    BAEPPO keyword arguments: our defaults, those of the dynamics model, the paper's K / J / warm-up for
+    ``env_id``, then ``overrides``.
+
+    :param env_id: a registered environment id
+    :param dynamics: dynamics model name (its ``DYNAMICS_SETTINGS`` apply), or None
+    :param overrides: BAEPPO keyword arguments that take precedence
+    :return: the keyword arguments
+    """
+    per_model = DYNAMICS_SETTINGS.get(dynamics, {}) if dynamics is not None else {}
+    return {**DEFAULT_SETTINGS, **per_model, **PAPER_SETTINGS.get(env_id, {}), **overrides}
