@@ -9,6 +9,7 @@ from sb3_bae.experiments.aggregate import (
     format_mean_error,
     latest_results,
     main,
+    markdown_report,
     markdown_table,
     mc_standard_error,
     pad_curve,
@@ -143,7 +144,7 @@ def test_aggregate_writes_table_and_plots(tmp_path):
     for path in paths:
         if path.suffix == ".png":
             assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert (tmp_path / "report" / "results.md").read_text() == markdown_table(results)
+    assert (tmp_path / "report" / "results.md").read_text() == markdown_report(results)
 
 
 def test_main_reads_a_suite(tmp_path, capsys):
@@ -152,7 +153,7 @@ def test_main_reads_a_suite(tmp_path, capsys):
     results = [make_result("random", s, [0.1, 0.2 * (s + 1)]) for s in range(2)]
     (suite / "runs.jsonl").write_text("".join(result.to_json() + "\n" for result in results))
     main([str(suite), "--report-dir", str(tmp_path / "out")])
-    assert (tmp_path / "out" / "results.md").read_text() == markdown_table(results)
+    assert (tmp_path / "out" / "results.md").read_text() == markdown_report(results)
     assert (tmp_path / "out" / "sb3_bae-Unichain-v0.png").is_file()
     assert "Random" in capsys.readouterr().out
 
@@ -166,7 +167,7 @@ def test_main_says_which_runs_it_leaves_out(tmp_path, capsys):
     main([str(suite)])
     captured = capsys.readouterr()
     assert "1 run(s)" in captured.err and "other settings" in captured.err
-    assert (suite / "results.md").read_text() == markdown_table([long])
+    assert (suite / "results.md").read_text() == markdown_report([long])
 
 
 def test_phase_seconds_in_the_table():
@@ -179,3 +180,12 @@ def test_phase_seconds_in_the_table():
     assert "| fit 2, imagine 4, update 0.5 |" in table
     random_row = next(line for line in table.splitlines() if "| Random |" in line)
     assert random_row.rstrip().endswith("| - |")  # no timed phases
+
+
+def test_markdown_report_page():
+    results = [make_result("random", 0, [0.1]), make_result("random", 0, [0.2], env_id="sb3_bae/MountainCarSparse-v0")]
+    page = markdown_report(results)
+    assert page.startswith("# Results: sb3_bae/Unichain-v0, sb3_bae/MountainCarSparse-v0\n\n")
+    assert markdown_table(results) in page
+    assert "![sb3_bae/Unichain-v0](sb3_bae-Unichain-v0.png)" in page
+    assert "![sb3_bae/MountainCarSparse-v0](sb3_bae-MountainCarSparse-v0.png)" in page

@@ -23,6 +23,7 @@ from sb3_bae.bae.policies import MlpPolicy, log_prob_and_values, to_env_actions
 from sb3_bae.bae.reward_model import RewardModel
 from sb3_bae.common.info_keys import EXTRINSIC_REWARD, TERMINAL_OBSERVATION, TIME_LIMIT_TRUNCATED
 from sb3_bae.common.optim import adam_kwargs
+from sb3_bae.common.torch_layers import BoxScalingExtractor
 from sb3_bae.dynamics import DynamicsModel, TransitionDataset, make_dynamics
 from sb3_bae.dynamics.data import check_spaces
 
@@ -237,6 +238,13 @@ class BAEPPO(PPO):
         if optimizer_class is th.optim.Adam and "optimizer_kwargs" not in self.policy_kwargs:
             # Planning takes ~20 policy steps per real step on small networks: the fused Adam is most of the saving.
             self.policy_kwargs["optimizer_kwargs"] = adam_kwargs(self.device)
+        extractor = self.policy_kwargs.get("features_extractor_class", BoxScalingExtractor)
+        if self._sees_normalized_obs() and issubclass(extractor, BoxScalingExtractor):
+            # VecNormalize has normalised the observations already; its observation_space keeps the raw bounds
+            self.policy_kwargs["features_extractor_kwargs"] = {
+                "scale": False,
+                **self.policy_kwargs.get("features_extractor_kwargs", {}),
+            }
         super()._setup_model()
         if isinstance(self.dynamics_name_or_model, DynamicsModel):
             self.dynamics = self.dynamics_name_or_model
@@ -281,10 +289,14 @@ class BAEPPO(PPO):
             )
         return self._imagined_buffers[horizon]
 
+    def _sees_normalized_obs(self) -> bool:
+        vec_normalize = self.get_vec_normalize_env()
+        return vec_normalize is not None and vec_normalize.norm_obs
+
     def _observation_bounds(self) -> tuple[th.Tensor, th.Tensor]:
         """The observation space's bounds in the units the agent sees."""
         vec_normalize = self.get_vec_normalize_env()
-        if vec_normalize is not None and vec_normalize.norm_obs:
+        if self._sees_normalized_obs():
             # VecNormalize leaves ``observation_space`` in raw units while the agent sees (obs - mean) / std
             # clipped to ``clip_obs``; the statistics move, so only the clip bounds what it can ever see.
             bound = th.full(self.observation_space.shape, float(vec_normalize.clip_obs))  # type: ignore[arg-type]

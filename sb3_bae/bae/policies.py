@@ -1,4 +1,5 @@
-"""Policies for BAEPPO: SB3's actor-critic, and the lean batched calls the planning loop makes with it.
+"""Policies for BAEPPO: SB3's actor-critic on inputs scaled to one range, and the lean batched calls the planning
+loop makes with it.
 
 The imagination loop and the planning update call the policy thousands of times per real step on small
 batches. For categorical and diagonal-Gaussian action distributions the functions below compute what
@@ -13,10 +14,25 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.distributions import CategoricalDistribution, DiagGaussianDistribution
 from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+
+from sb3_bae.common.torch_layers import BoxScalingExtractor
 
 __all__ = ["MlpPolicy", "action_bounds", "log_prob_and_values", "sample_actions", "to_env_actions"]
 
-MlpPolicy = ActorCriticPolicy
+
+class MlpPolicy(ActorCriticPolicy):
+    """
+    SB3's ``ActorCriticPolicy`` (``"MlpPolicy"``) whose default feature extractor maps the bounded observation
+    dimensions to [-1, 1] (``BoxScalingExtractor``); every argument is ``ActorCriticPolicy``'s.
+
+    :param args: positional arguments of ``ActorCriticPolicy``
+    :param features_extractor_class: the feature extractor (``FlattenExtractor`` gives SB3's unscaled inputs)
+    :param kwargs: keyword arguments of ``ActorCriticPolicy``
+    """
+
+    def __init__(self, *args, features_extractor_class: type[BaseFeaturesExtractor] = BoxScalingExtractor, **kwargs) -> None:
+        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
 
 
 def _has_lean_path(policy: ActorCriticPolicy) -> bool:

@@ -33,6 +33,7 @@ __all__ = [
     "group_results",
     "latest_results",
     "main",
+    "markdown_report",
     "markdown_table",
     "pad_curve",
     "plot_env",
@@ -278,9 +279,22 @@ def plot_env(env_id: str, methods: dict[str, list[RunResult]], path: str | os.Pa
     return path
 
 
+def markdown_report(results: Iterable[RunResult]) -> str:
+    """
+    The page ``results.md``: a title naming the envs, the table (``markdown_table``) and each env's plot.
+
+    :param results: runs
+    :return: Markdown
+    """
+    results = list(results)
+    env_ids = list(group_results(results))
+    plots = "".join(f"\n![{env_id}]({env_slug(env_id)}.png)\n" for env_id in env_ids)
+    return f"# Results: {', '.join(env_ids)}\n\n{markdown_table(results)}{plots}"
+
+
 def aggregate(results: Iterable[RunResult], report_dir: str | os.PathLike) -> list[Path]:
     """
-    Write ``results.md`` (the table) and one ``<env>.png`` per env.
+    Write ``results.md`` (``markdown_report``: the table and links to the plots) and one ``<env>.png`` per env.
 
     :param results: runs
     :param report_dir: output folder
@@ -290,7 +304,7 @@ def aggregate(results: Iterable[RunResult], report_dir: str | os.PathLike) -> li
     report_dir = Path(report_dir)
     report_dir.mkdir(parents=True, exist_ok=True)
     table = report_dir / "results.md"
-    table.write_text(markdown_table(results))
+    table.write_text(markdown_report(results))
     paths = [table]
     for env_id, methods in group_results(results).items():
         paths.append(plot_env(env_id, methods, report_dir / f"{env_slug(env_id)}.png"))

@@ -1,4 +1,4 @@
-"""The reactive bonuses as ``gymnasium.Wrapper``s, for plain gymnasium and any training loop.
+"""The reactive bonuses as ``gymnasium.Wrapper`` classes, for plain gymnasium and any training loop.
 
 They hold the same ``BonusModel`` as the ``VecEnv`` wrappers (``PredictionErrorModel``, ``VIMEModel``), one
 per environment, and feed it one transition per ``step``. Under SB3 prefer the ``VecEnv`` wrappers
