@@ -17,6 +17,6 @@ def test_docs_build_without_warnings(tmp_path):
     completed = subprocess.run(command, capture_output=True, text=True, timeout=600)
     assert completed.returncode == 0, completed.stdout + completed.stderr
     pages = {path.relative_to(tmp_path / "html").as_posix() for path in (tmp_path / "html").rglob("*.html")}
-    assert {"index.html", "guide/bae.html", "api/bae.html", "results/results.html"} <= pages
+    assert {"index.html", "guide/bae.html", "api/bae.html", "results/unichain/results.html"} <= pages
     # The API pages come from the docstrings
     assert "imagined_obs_margin" in (tmp_path / "html" / "api" / "bae.html").read_text()

@@ -8,7 +8,7 @@ import pytest
 NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
 
 
-@pytest.mark.parametrize("name", ["quickstart.ipynb"])
+@pytest.mark.parametrize("name", ["quickstart.ipynb", "results.ipynb"])
 def test_notebook_runs(name, tmp_path):
     # Executed as CI would (pytest --nbmake), on a copy, so that its outputs stay out of the repository
     copy = tmp_path / name
@@ -24,4 +24,5 @@ def test_notebook_runs(name, tmp_path):
     )
     assert done.returncode == 0, done.stdout[-4000:] + done.stderr[-2000:]
     assert "1 passed" in done.stdout
-    assert (tmp_path / "runs" / "quickstart" / "bae_unichain.zip").is_file()
+    if name == "quickstart.ipynb":
+        assert (tmp_path / "runs" / "quickstart" / "bae_unichain.zip").is_file()
