@@ -11,7 +11,7 @@ def test_settings_are_layered_in_order() -> None:
     assert bae_settings(env_id, "ensemble")["model_train_steps"] == 50
     deep_kernel = bae_settings(env_id, "deep_kernel")
     assert deep_kernel["model_train_steps"] == DYNAMICS_SETTINGS["deep_kernel"]["model_train_steps"] == 20
-    assert deep_kernel["imagined_obs_margin"] == 1.0 and "imagined_obs_margin" not in bae_settings(env_id, "svgp")
+    assert "imagined_obs_margin" not in deep_kernel and "imagined_obs_margin" not in bae_settings(env_id, "svgp")
     assert deep_kernel["horizon"] == 200 and deep_kernel["learning_rate"] == DEFAULT_SETTINGS["learning_rate"]
     assert bae_settings(env_id, "deep_kernel", model_train_steps=7, horizon=3)["model_train_steps"] == 7
     assert bae_settings(env_id, "deep_kernel", horizon=3)["horizon"] == 3

@@ -42,10 +42,12 @@ DYNAMICS_SETTINGS: dict[str, dict[str, Any]] = {
     # kernel, inducing points and noise only; 10 per real step screened 6/6 Unichain-v0 seeds (median 77) and
     # 4/4 Unichain100-v0 seeds (median 144.5) before the 20-seed runs in docs/results.
     "svgp": {"model_train_steps": 10},
-    # Measured on the noisy Unichain over 20 seeds (docs/results/deep_kernel_tuning.md): with the fixed
-    # outputscale, 20 model steps per real step solved 16/20 (10: 15/20); with the 0.5 box imagined
-    # trajectories drifted past the left wall into never-seen states, and the 1.0 box solved 19/20.
-    "deep_kernel": {"model_train_steps": 20, "imagined_obs_margin": 1.0},
+    # 20 model steps per real step solved 16/20 noisy-Unichain seeds against 15/20 with 10
+    # (docs/results/deep_kernel_tuning.md). The imagination box keeps the default margin 0.5: the wider 1.0
+    # chosen on the noisy Unichain left Mountain Car at 1/4 screened seeds (the imagined trajectories ran to
+    # the box's far velocity edges, where the deep kernel's gain does not depend on position), 0.5 solved the
+    # 3 failed seeds 0, 2, 3 (docs/results/mountain_car/README.md).
+    "deep_kernel": {"model_train_steps": 20},
 }
 
 # PPO settings shared by the reactive baselines. The paper runs one episode per experiment (e.g. Unichain
