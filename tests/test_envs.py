@@ -17,6 +17,7 @@ def test_registrations():
     expected = {
         "sb3_bae/Unichain-v0": 200,
         "sb3_bae/Unichain100-v0": 400,
+        "sb3_bae/UnichainTV-v0": 200,
         "sb3_bae/MountainCarSparse-v0": 400,
         "sb3_bae/PointUMaze-v0": 4000,
         "sb3_bae/PointMediumMaze-v0": 5000,
@@ -123,6 +124,8 @@ def test_unichain_truncation_through_time_limit():
         ({"n_states": 5, "start_state": 5}, "start_state"),
         ({"start_state": -1}, "start_state"),
         ({"noise_var": -0.1}, "noise_var"),
+        ({"n_states": 5, "tv_state": 4}, "tv_state"),
+        ({"tv_state": 1.5}, "tv_state"),
     ],
 )
 def test_unichain_value_errors(kwargs, name):
@@ -245,3 +248,30 @@ def test_seeding_reproducibility(env_id):
 
     np.testing.assert_array_equal(rollout(3), rollout(3))
     assert not np.array_equal(rollout(3), rollout(4))
+
+
+def test_unichain_noisy_tv():
+    env = UnichainEnv(n_states=10, start_state=2, noise_var=0.0, tv_state=3)
+    obs, info = env.reset(seed=0)
+    assert info["tv"] is False
+    obs, _, _, _, info = env.step(2)
+    assert info["state"] == 3 and info["tv"] is False and np.allclose(obs, env.encode(3))
+    # Staying in the TV state keeps the true state and shows the encoding of a uniformly drawn state
+    shown = []
+    for _ in range(2000):
+        obs, reward, terminated, _, info = env.step(1)
+        assert info["state"] == 3 and info["tv"] is True and reward == 0.0 and not terminated
+        matches = [s for s in range(10) if np.allclose(obs, env.encode(s))]
+        assert len(matches) == 1
+        shown.append(matches[0])
+    counts = np.bincount(shown, minlength=10)
+    assert stats.chisquare(counts).pvalue > 1e-3  # uniform over the 10 states
+    # Leaving the TV shows the true state again; other states and actions are as in the plain chain
+    obs, _, _, _, info = env.step(2)
+    assert info["state"] == 4 and info["tv"] is False and np.allclose(obs, env.encode(4))
+    obs, _, _, _, info = env.step(1)
+    assert info["tv"] is False and np.allclose(obs, env.encode(4))
+    plain = gym.make("sb3_bae/Unichain-v0").unwrapped
+    assert "tv" not in plain.reset(seed=0)[1]
+    tv = gym.make("sb3_bae/UnichainTV-v0").unwrapped
+    assert (tv.n_states, tv.start_state, tv.noise_var, tv.tv_state) == (50, 2, 0.01, 4)

@@ -31,6 +31,21 @@ sb3_bae/Unichain100-v0:
   batch_size: 10
   callback:
   - sb3_bae.metrics.CoverageCallback
+sb3_bae/UnichainTV-v0:
+  n_timesteps: 200
+  policy: MlpPolicy
+  dynamics: deep_kernel
+  learning_rate: 0.001
+  planning_epochs: 5
+  model_train_steps: 20
+  gamma: 0.99
+  learning_starts: 10
+  n_imagined: 10
+  horizon: 200
+  n_steps: 10
+  batch_size: 10
+  callback:
+  - sb3_bae.metrics.CoverageCallback
 sb3_bae/MountainCarSparse-v0:
   n_timesteps: 400
   policy: MlpPolicy

@@ -33,6 +33,22 @@ sb3_bae/Unichain100-v0:
   callback:
   - sb3_bae.metrics.CoverageCallback
   - sb3_bae.wrappers.IntrinsicRewardLogger
+sb3_bae/UnichainTV-v0:
+  n_timesteps: 200
+  policy: MlpPolicy
+  n_steps: 40
+  batch_size: 40
+  n_epochs: 10
+  learning_rate: 0.0003
+  gamma: 0.99
+  gae_lambda: 0.95
+  ent_coef: 0.0
+  vec_env_wrapper:
+  - sb3_bae.wrappers.VIMEBonus:
+      learning_starts: 16
+  callback:
+  - sb3_bae.metrics.CoverageCallback
+  - sb3_bae.wrappers.IntrinsicRewardLogger
 sb3_bae/MountainCarSparse-v0:
   n_timesteps: 400
   policy: MlpPolicy

@@ -9,6 +9,10 @@ sb3_bae/Unichain100-v0:
   n_timesteps: 400
   callback:
   - sb3_bae.metrics.CoverageCallback
+sb3_bae/UnichainTV-v0:
+  n_timesteps: 200
+  callback:
+  - sb3_bae.metrics.CoverageCallback
 sb3_bae/MountainCarSparse-v0:
   n_timesteps: 400
   callback:

@@ -9,6 +9,8 @@ id                                  setting (paper)                             
 ==================================  ==========================================================================  =====
 ``sb3_bae/Unichain-v0``             50 states, observation noise N(0, 0.01), spawn state 2                      200
 ``sb3_bae/Unichain100-v0``          100 states, noiseless, spawn state 1                                        400
+``sb3_bae/UnichainTV-v0``           beyond the paper: Unichain-v0 with a noisy TV in state 4 (staying there     200
+                                    shows the encoding of a random state)
 ``sb3_bae/MountainCarSparse-v0``    discrete Mountain Car, -1 per step, +100 at the goal                        400
 ``sb3_bae/PointUMaze-v0``           PointMaze U-maze (gymnasium-robotics' U_MAZE), reward 1 at the goal         4000
 ``sb3_bae/PointMediumMaze-v0``      gymnasium-robotics' corridor-style MEDIUM_MAZE, reward 1 at the goal        5000
@@ -50,6 +52,12 @@ _REGISTRATIONS: dict[str, tuple[str, dict[str, Any], int]] = {
         "sb3_bae.envs.unichain:UnichainEnv",
         {"n_states": 100, "start_state": 1, "noise_var": 0.0},
         400,
+    ),
+    # Beyond the paper (issue 14): the noisy chain with a noisy TV two states right of the spawn, away from the goal
+    "sb3_bae/UnichainTV-v0": (
+        "sb3_bae.envs.unichain:UnichainEnv",
+        {"n_states": 50, "start_state": 2, "noise_var": 0.01, "tv_state": 4},
+        200,
     ),
     "sb3_bae/MountainCarSparse-v0": ("sb3_bae.envs.mountain_car:MountainCarSparseEnv", {}, 400),
     "sb3_bae/PointUMaze-v0": ("sb3_bae.envs.maze:PointMazeSparseEnv", {"maze_name": "umaze"}, 4000),

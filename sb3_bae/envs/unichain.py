@@ -25,11 +25,17 @@ class UnichainEnv(gym.Env[np.ndarray, np.int64]):
     deterministically, so the noise is purely aleatoric in what the agent sees. ``info["state"]`` always
     holds the true integer state, and ``info["is_success"]`` whether the last state was reached.
 
+    The noisy TV (``tv_state``, beyond the paper): staying in that state "watches the TV", whose next observation
+    is pure noise, the encoding of a state of the chain drawn uniformly at random (plus the observation noise);
+    the true state does not change and ``info["tv"]`` is ``True`` after such a step. A prediction-error bonus is
+    drawn to it forever; the information gain about the dynamics should not be (Proposition 2.1).
+
     :param n_states: number of states ``L`` (at least 3)
     :param start_state: the spawn state ``s_0`` (0-based)
     :param noise_var: variance of the Gaussian observation noise (0 for none)
     :param trap_reward: reward for reaching state 0
     :param goal_reward: reward for reaching the last state
+    :param tv_state: the state holding the noisy TV (0-based, not the last state), ``None`` for none
     :param render_mode: ``None``, ``"ansi"`` (a text picture of the chain) or ``"rgb_array"`` (a strip image)
     """
 
@@ -42,12 +48,15 @@ class UnichainEnv(gym.Env[np.ndarray, np.int64]):
         noise_var: float = 0.0,
         trap_reward: float = 0.001,
         goal_reward: float = 1.0,
+        tv_state: int | None = None,
         render_mode: str | None = None,
     ) -> None:
         if int(n_states) != n_states or n_states < 3:
             raise ValueError(f"n_states must be an integer >= 3, got {n_states}")
         if int(start_state) != start_state or not 0 <= start_state < n_states:
             raise ValueError(f"start_state must be an integer in [0, n_states - 1] = [0, {n_states - 1}], got {start_state}")
+        if tv_state is not None and (int(tv_state) != tv_state or not 0 <= tv_state < n_states - 1):
+            raise ValueError(f"tv_state must be None or an integer in [0, n_states - 2] = [0, {n_states - 2}], got {tv_state}")
         if not np.isfinite(noise_var) or noise_var < 0:
             raise ValueError(f"noise_var must be a finite non-negative variance, got {noise_var}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -57,6 +66,7 @@ class UnichainEnv(gym.Env[np.ndarray, np.int64]):
         self.noise_var = float(noise_var)
         self.trap_reward = float(trap_reward)
         self.goal_reward = float(goal_reward)
+        self.tv_state = None if tv_state is None else int(tv_state)
         self.render_mode = render_mode
 
         self.action_space = spaces.Discrete(3)
@@ -78,14 +88,18 @@ class UnichainEnv(gym.Env[np.ndarray, np.int64]):
         theta = 2 * np.pi * np.asarray(state, dtype=np.float64) / self.n_states
         return np.stack([theta, np.sin(theta)], axis=-1).astype(np.float32)
 
-    def _observation(self) -> np.ndarray:
-        obs = self.encode(self.state)
+    def _observation(self, watching_tv: bool = False) -> np.ndarray:
+        shown = int(self.np_random.integers(self.n_states)) if watching_tv else self.state
+        obs = self.encode(shown)
         if self.noise_var > 0:
             obs = (obs + self.np_random.normal(0.0, np.sqrt(self.noise_var), size=2)).astype(np.float32)
         return obs
 
-    def _info(self) -> dict[str, Any]:
-        return {"state": self.state, "is_success": self.state == self.n_states - 1}
+    def _info(self, watching_tv: bool = False) -> dict[str, Any]:
+        info: dict[str, Any] = {"state": self.state, "is_success": self.state == self.n_states - 1}
+        if self.tv_state is not None:
+            info["tv"] = watching_tv
+        return info
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         """
@@ -104,6 +118,7 @@ class UnichainEnv(gym.Env[np.ndarray, np.int64]):
         """
         if not self.action_space.contains(action):
             raise ValueError(f"UnichainEnv: invalid action {action!r}, expected 0, 1 or 2")
+        watching_tv = self.tv_state is not None and self.state == self.tv_state and int(action) == 1
         self.state = int(np.clip(self.state + int(action) - 1, 0, self.n_states - 1))
         terminated = self.state == self.n_states - 1
         if terminated:
@@ -112,7 +127,7 @@ class UnichainEnv(gym.Env[np.ndarray, np.int64]):
             reward = self.trap_reward
         else:
             reward = 0.0
-        return self._observation(), reward, terminated, False, self._info()
+        return self._observation(watching_tv), reward, terminated, False, self._info(watching_tv)
 
     def render(self) -> str | np.ndarray | None:
         """

@@ -37,7 +37,10 @@ __all__ = [
     "markdown_table",
     "pad_curve",
     "plot_env",
+    "plot_visits",
+    "pooled_visits",
     "summarize_group",
+    "tv_fractions",
 ]
 
 
@@ -279,6 +282,64 @@ def plot_env(env_id: str, methods: dict[str, list[RunResult]], path: str | os.Pa
     return path
 
 
+def pooled_visits(runs: Sequence[RunResult]) -> np.ndarray | None:
+    """
+    :param runs: runs of one (env, method)
+    :return: the visit counts summed over the runs, ``None`` if a run has none recorded
+    """
+    if not runs or any(not run.visits for run in runs):
+        return None
+    return np.sum([np.asarray(run.visits) for run in runs], axis=0)
+
+
+def plot_visits(env_id: str, methods: dict[str, list[RunResult]], path: str | os.PathLike) -> Path | None:
+    """
+    The visitation maps of an env: per method, the fraction of all its runs' steps spent in each cell of the
+    env's coverage tracker (seeds pooled), side by side.
+
+    :param env_id: env id (the title)
+    :param methods: method -> runs
+    :param path: PNG file to write
+    :return: the path, ``None`` (nothing written) when no method has recorded visits
+    """
+    import matplotlib.pyplot as plt
+
+    from sb3_bae.metrics import draw_visitation, make_coverage_tracker
+
+    visits = {method_label(method): pooled_visits(runs) for method, runs in methods.items()}
+    visits = {label: counts for label, counts in visits.items() if counts is not None}
+    if not visits:
+        return None
+    first_runs = next(iter(methods.values()))
+    tracker = make_coverage_tracker(env_id, first_runs[0].env_kwargs)
+    fig = draw_visitation(tracker, visits, f"{env_id}: where the steps went (seeds pooled)")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def tv_fractions(results: Iterable[RunResult]) -> dict[tuple[str, str], float]:
+    """
+    For envs with a noisy TV (a ``tv_state`` among their ``gym.make`` kwargs): the fraction of each method's
+    steps spent in the TV's state (seeds pooled).
+
+    :param results: runs
+    :return: ``(env id, method) -> fraction``
+    """
+    import gymnasium as gym
+
+    fractions = {}
+    for env_id, methods in group_results(results).items():
+        for method, runs in methods.items():
+            kwargs = {**gym.spec(env_id).kwargs, **runs[0].env_kwargs}
+            visits = pooled_visits(runs)
+            if kwargs.get("tv_state") is not None and visits is not None:
+                fractions[(env_id, method)] = float(visits[int(kwargs["tv_state"])] / visits.sum())
+    return fractions
+
+
 def markdown_report(results: Iterable[RunResult]) -> str:
     """
     The page ``results.md``: a title naming the envs, the table (``markdown_table``) and each env's plot.
@@ -287,9 +348,18 @@ def markdown_report(results: Iterable[RunResult]) -> str:
     :return: Markdown
     """
     results = list(results)
-    env_ids = list(group_results(results))
-    plots = "".join(f"\n![{env_id}]({env_slug(env_id)}.png)\n" for env_id in env_ids)
-    return f"# Results: {', '.join(env_ids)}\n\n{markdown_table(results)}{plots}"
+    groups = group_results(results)
+    plots = ""
+    for env_id, methods in groups.items():
+        plots += f"\n![{env_id}]({env_slug(env_id)}.png)\n"
+        if any(pooled_visits(runs) is not None for runs in methods.values()):
+            plots += f"\n![{env_id}: visits]({env_slug(env_id)}_visits.png)\n"
+    tv = tv_fractions(results)
+    if tv:
+        lines = ["| env | method | fraction of steps in the TV state |", "|---|---|---|"]
+        lines += [f"| {env_id} | {method_label(method)} | {fraction:.3f} |" for (env_id, method), fraction in tv.items()]
+        plots += "\n" + "\n".join(lines) + "\n"
+    return f"# Results: {', '.join(groups)}\n\n{markdown_table(results)}{plots}"
 
 
 def aggregate(results: Iterable[RunResult], report_dir: str | os.PathLike) -> list[Path]:
@@ -308,6 +378,9 @@ def aggregate(results: Iterable[RunResult], report_dir: str | os.PathLike) -> li
     paths = [table]
     for env_id, methods in group_results(results).items():
         paths.append(plot_env(env_id, methods, report_dir / f"{env_slug(env_id)}.png"))
+        visits = plot_visits(env_id, methods, report_dir / f"{env_slug(env_id)}_visits.png")
+        if visits is not None:
+            paths.append(visits)
     return paths
 
 

@@ -88,6 +88,8 @@ class RunResult:
     :param env_kwargs: ``gym.make`` keyword arguments of the run
     :param method_kwargs: keyword arguments given to the runner
     :param stop_at_goal: whether the run ended at the first step that reached the goal
+    :param visits: how often the run observed each cell of its coverage tracker (the reset state and every
+        step's state; empty in results written before it was recorded)
     """
 
     method: str
@@ -104,6 +106,7 @@ class RunResult:
     env_kwargs: dict[str, Any] = dataclasses.field(default_factory=dict)
     method_kwargs: dict[str, Any] = dataclasses.field(default_factory=dict)
     stop_at_goal: bool = False
+    visits: list[int] = dataclasses.field(default_factory=list)
 
     @property
     def key(self) -> str:

@@ -88,4 +88,5 @@ def run_single(
         env_kwargs=env_kwargs,
         method_kwargs=dict(method_kwargs),
         stop_at_goal=stop_at_goal,
+        visits=callback.tracker.visit_counts.tolist(),
     )

@@ -22,6 +22,8 @@ __all__ = [
 PAPER_SETTINGS: dict[str, dict[str, Any]] = {
     "sb3_bae/Unichain-v0": {"learning_starts": 10, "n_imagined": 10, "horizon": 200},
     "sb3_bae/Unichain100-v0": {"learning_starts": 10, "n_imagined": 10, "horizon": 200},
+    # Beyond the paper: the noisy chain's settings
+    "sb3_bae/UnichainTV-v0": {"learning_starts": 10, "n_imagined": 10, "horizon": 200},
     "sb3_bae/MountainCarSparse-v0": {"learning_starts": 50, "n_imagined": 10, "horizon": 100},
     "sb3_bae/PointUMaze-v0": {"learning_starts": 500, "n_imagined": 10, "horizon": 20},
     "sb3_bae/PointMediumMaze-v0": {"learning_starts": 500, "n_imagined": 10, "horizon": 20},

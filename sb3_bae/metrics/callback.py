@@ -4,11 +4,16 @@ from typing import Any
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import Image, TensorBoardOutputFormat
 
 from sb3_bae.common.info_keys import EXTRINSIC_REWARD
 from sb3_bae.metrics.coverage import CoverageTracker, make_coverage_tracker
+from sb3_bae.metrics.visitation import visitation_image
 
-__all__ = ["CoverageCallback"]
+__all__ = ["VISITS_KEY", "CoverageCallback"]
+
+#: TensorBoard tag of the visitation map
+VISITS_KEY = "exploration/visits"
 
 
 class CoverageCallback(BaseCallback):
@@ -32,13 +37,25 @@ class CoverageCallback(BaseCallback):
     :param tracker: the coverage tracker; ``None`` builds one from the training env at the start of training
     :param stop_at_goal: end training (``on_step`` returns ``False``) at the step that first reaches the goal,
         the paper's "termination once the agent collects the goal"; the curves then stop there
+    :param log_visits_every: every this many real steps, and at the end of training, write the visitation map
+        (``sb3_bae.metrics.visitation``: the fraction of steps spent in each cell) to TensorBoard as the image
+        ``exploration/visits``; ``None`` for never
     :param verbose: 1 prints when the goal is first reached
     """
 
-    def __init__(self, tracker: CoverageTracker | None = None, stop_at_goal: bool = False, verbose: int = 0) -> None:
+    def __init__(
+        self,
+        tracker: CoverageTracker | None = None,
+        stop_at_goal: bool = False,
+        log_visits_every: int | None = None,
+        verbose: int = 0,
+    ) -> None:
         super().__init__(verbose)
+        if log_visits_every is not None and log_visits_every < 1:
+            raise ValueError(f"log_visits_every must be None or a positive number of steps, got {log_visits_every}")
         self.tracker = tracker
         self.stop_at_goal = stop_at_goal
+        self.log_visits_every = log_visits_every
         self.timesteps: list[int] = []
         self.cumulative_return: list[float] = []
         self.episode_returns: list[float] = []
@@ -105,4 +122,22 @@ class CoverageCallback(BaseCallback):
             self.logger.record("exploration/steps_to_goal", self.tracker.steps_to_goal)
             if not was_solved and self.verbose >= 1:
                 print(f"CoverageCallback: goal reached after {self.tracker.steps_to_goal} real steps")
+        if self.log_visits_every is not None and self.num_timesteps % self.log_visits_every < len(infos):
+            self.log_visits()
         return not (self.stop_at_goal and self.tracker.solved)
+
+    def _on_training_end(self) -> None:
+        if self.log_visits_every is not None:
+            self.log_visits()
+
+    def log_visits(self) -> None:
+        """Write the visitation map so far to the TensorBoard outputs of the logger (``exploration/visits``)."""
+        assert self.tracker is not None
+        outputs = [output for output in self.logger.output_formats if isinstance(output, TensorBoardOutputFormat)]
+        if not outputs:
+            return
+        array = visitation_image(self.tracker, {"visits": self.tracker.visit_counts}, f"after {self.num_timesteps} real steps")
+        # Straight to TensorBoard: ``logger.record`` keeps one value per key until the next dump
+        image = Image(array, "HWC")
+        for output in outputs:
+            output.write({VISITS_KEY: image}, {VISITS_KEY: ("stdout", "log", "json", "csv")}, self.num_timesteps)

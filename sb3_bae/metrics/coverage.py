@@ -49,6 +49,8 @@ class CoverageTracker(ABC):
     def reset(self) -> None:
         """Forget every visit and step."""
         self.visited = np.zeros(self.n_cells, dtype=bool)
+        # How often each cell was observed (the reset state and every step's state): where the agent spent its time
+        self.visit_counts = np.zeros(self.n_cells, dtype=np.int64)
         self.n_visited = 0
         self.coverage: list[float] = []
         self.steps_to_goal: int | None = None
@@ -68,8 +70,19 @@ class CoverageTracker(ABC):
         """Fraction of cells visited so far (counting reset states)."""
         return self.n_visited / self.n_cells
 
+    def grid(self, values: np.ndarray) -> np.ndarray:
+        """
+        Lay per-cell values out as an image for plotting: one row of cells here, the maze's floor plan in
+        ``MazeCoverage``.
+
+        :param values: ``(n_cells,)``
+        :return: a 2-d float array (NaN where no cell is)
+        """
+        return np.asarray(values, dtype=float).reshape(1, self.n_cells)
+
     def _visit(self, info: dict[str, Any]) -> None:
         index = self.cell(info)
+        self.visit_counts[index] += 1
         if not self.visited[index]:
             self.visited[index] = True
             self.n_visited += 1
@@ -159,6 +172,16 @@ class MazeCoverage(CoverageTracker):
         self._index = np.full(fine.shape, -1, dtype=np.int64)
         self._index[fine] = np.arange(int(fine.sum()))
         super().__init__(int(fine.sum()))
+
+    def grid(self, values: np.ndarray) -> np.ndarray:
+        """
+        :param values: ``(n_cells,)``, one per free sub-cell
+        :return: the fine grid of sub-cells (rows as in the maze map, row 0 at the top), NaN on walls
+        """
+        image = np.full(self._index.shape, np.nan)
+        free = self._index >= 0
+        image[free] = np.asarray(values, dtype=float)[self._index[free]]
+        return image
 
     def cell(self, info: dict[str, Any]) -> int:
         row, col = maze_xy_to_cell(np.asarray(info["xy"]), self.maze_map, self.cell_size, self.resolution)
