@@ -53,3 +53,15 @@ def test_unknown_method_and_frozen_kwargs():
         method.kwargs["n_envs"] = 3  # type: ignore[index]
     # A run's own kwargs go over the method's
     assert method.load_runner().keywords == {"n_envs": 2}
+
+
+def test_policy_classes_by_import_path():
+    from stable_baselines3.common.torch_layers import FlattenExtractor
+
+    from sb3_bae.common.torch_layers import BoxScalingExtractor
+    from sb3_bae.experiments.methods import resolve_classes
+
+    kwargs = {"features_extractor_class": "sb3_bae.common.torch_layers.BoxScalingExtractor", "net_arch": [8]}
+    assert resolve_classes(kwargs) == {"features_extractor_class": BoxScalingExtractor, "net_arch": [8]}
+    assert resolve_classes({"features_extractor_class": FlattenExtractor})["features_extractor_class"] is FlattenExtractor
+    assert resolve_classes(None) == {}

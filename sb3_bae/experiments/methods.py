@@ -20,7 +20,16 @@ from typing import Any
 
 from sb3_bae.experiments.settings import ENTROPY_COEF
 
-__all__ = ["METHODS", "Method", "Runner", "get_method", "import_object", "method_label", "zoo_methods"]
+__all__ = [
+    "METHODS",
+    "Method",
+    "Runner",
+    "get_method",
+    "import_object",
+    "method_label",
+    "resolve_classes",
+    "zoo_methods",
+]
 
 Runner = Callable[..., dict[str, Any]]
 
@@ -32,6 +41,20 @@ def import_object(path: str) -> Any:
     """
     module_name, _, name = path.rpartition(":") if ":" in path else path.rpartition(".")
     return getattr(importlib.import_module(module_name), name)
+
+
+def resolve_classes(policy_kwargs: Mapping[str, Any] | None) -> dict[str, Any]:
+    """
+    ``policy_kwargs`` with the classes named by import path imported, so that a suite's JSON
+    ``--method-kwargs`` can name one (``{"features_extractor_class": "sb3_bae.common.torch_layers.BoxScalingExtractor"}``).
+
+    :param policy_kwargs: SB3 policy keyword arguments, or None
+    :return: a new dict; every ``*_class`` value given as a string is replaced by the object it names
+    """
+    return {
+        key: import_object(value) if key.endswith("_class") and isinstance(value, str) else value
+        for key, value in (policy_kwargs or {}).items()
+    }
 
 
 @dataclasses.dataclass(frozen=True)

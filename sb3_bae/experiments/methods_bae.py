@@ -13,6 +13,7 @@ from stable_baselines3.common.env_util import make_vec_env
 
 import sb3_bae  # noqa: F401  (registers the environments)
 from sb3_bae.bae import BAEPPO
+from sb3_bae.experiments.methods import resolve_classes
 from sb3_bae.experiments.settings import bae_settings
 
 __all__ = ["train_bae"]
@@ -36,14 +37,16 @@ def train_bae(
     :param callback: the experiment's coverage callback
     :param env_kwargs: keyword arguments for ``gym.make``
     :param dynamics: dynamics model name (``svgp``, ``deep_kernel``, ``ensemble``, ``exact_gp``)
-    :param method_kwargs: BAEPPO keyword arguments overriding ``bae_settings``
+    :param method_kwargs: BAEPPO keyword arguments overriding ``bae_settings`` (classes in ``policy_kwargs`` may
+        be given by import path)
     :return: ``{"time_fit": ..., "time_imagine": ..., "time_update": ...}`` in seconds
     """
+    settings = bae_settings(env_id, dynamics, **method_kwargs)
+    if "policy_kwargs" in settings:
+        settings["policy_kwargs"] = resolve_classes(settings["policy_kwargs"])
     env = make_vec_env(env_id, n_envs=1, seed=seed, env_kwargs=env_kwargs or {})
     try:
-        model = BAEPPO(
-            "MlpPolicy", env, dynamics=dynamics, seed=seed, device="cpu", **bae_settings(env_id, dynamics, **method_kwargs)
-        )
+        model = BAEPPO("MlpPolicy", env, dynamics=dynamics, seed=seed, device="cpu", **settings)
         model.learn(total_timesteps, callback=callback)
     finally:
         env.close()

@@ -20,7 +20,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 import sb3_bae  # noqa: F401  (registers the environments)
 from sb3_bae.common.random_agent import RandomAgent
-from sb3_bae.experiments.methods import import_object
+from sb3_bae.experiments.methods import import_object, resolve_classes
 from sb3_bae.experiments.settings import PPO_SETTINGS, WRAPPER_SETTINGS
 from sb3_bae.wrappers import IntrinsicRewardLogger, IntrinsicRewardVecEnv
 
@@ -66,7 +66,8 @@ def train_ppo(
         (``"sb3_bae.wrappers.VIMEBonus"``), None for plain PPO
     :param wrapper_kwargs: keyword arguments of the wrapper, over ``WRAPPER_SETTINGS``
     :param n_envs: number of environments (the paper's protocol: 1)
-    :param ppo_kwargs: ``PPO`` keyword arguments, over ``PPO_SETTINGS``
+    :param ppo_kwargs: ``PPO`` keyword arguments, over ``PPO_SETTINGS`` (classes in ``policy_kwargs`` may be given
+        by import path)
     :return: ``{}`` for plain PPO, else ``{"time_bonus": ..., "time_model_fit": ...}`` in seconds
     """
     if bonus is None and wrapper_kwargs:
@@ -81,7 +82,10 @@ def train_ppo(
         env = wrapper
         callbacks.append(IntrinsicRewardLogger())
     try:
-        model = PPO("MlpPolicy", env, seed=seed, device="cpu", **{**PPO_SETTINGS, **ppo_kwargs})
+        settings = {**PPO_SETTINGS, **ppo_kwargs}
+        if "policy_kwargs" in settings:
+            settings["policy_kwargs"] = resolve_classes(settings["policy_kwargs"])
+        model = PPO("MlpPolicy", env, seed=seed, device="cpu", **settings)
         model.learn(total_timesteps, callback=CallbackList([*callbacks, _StopAtTimesteps(total_timesteps)]))
     finally:
         env.close()
