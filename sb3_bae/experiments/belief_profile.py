@@ -43,7 +43,7 @@ from stable_baselines3.common.logger import Image, TensorBoardOutputFormat
 import sb3_bae  # noqa: F401  (registers the environments)
 from sb3_bae.bae import BAEPPO
 from sb3_bae.envs.unichain import UnichainEnv
-from sb3_bae.experiments.settings import bae_settings
+from sb3_bae.experiments.methods_bae import make_bae
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -554,8 +554,7 @@ def _learn(
     **method_kwargs: Any,
 ) -> BAEPPO:
     env = make_vec_env(env_id, n_envs=1, seed=seed)
-    settings = bae_settings(env_id, dynamics, **method_kwargs)
-    model = BAEPPO("MlpPolicy", env, dynamics=dynamics, seed=seed, device="cpu", tensorboard_log=tensorboard_log, **settings)
+    model = make_bae(env, env_id, dynamics, seed, tensorboard_log=tensorboard_log, **method_kwargs)
     model.learn(steps, callback=callback)
     return model
 
