@@ -39,3 +39,11 @@ def test_baeppo_policy_scales_unless_vec_normalize_did(normalize):
     # SB3's plain extractor stays one argument away
     plain = BAEPPO("MlpPolicy", env, policy_kwargs={"features_extractor_class": FlattenExtractor}, seed=0)
     assert type(plain.policy.features_extractor) is FlattenExtractor
+
+
+def test_other_policy_classes_keep_their_extractor_under_vec_normalize():
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+    env = VecNormalize(make_vec_env("Pendulum-v1", n_envs=1, seed=0), norm_reward=False)
+    model = BAEPPO(ActorCriticPolicy, env, seed=0)
+    assert type(model.policy.features_extractor) is FlattenExtractor

@@ -238,8 +238,12 @@ class BAEPPO(PPO):
         if optimizer_class is th.optim.Adam and "optimizer_kwargs" not in self.policy_kwargs:
             # Planning takes ~20 policy steps per real step on small networks: the fused Adam is most of the saving.
             self.policy_kwargs["optimizer_kwargs"] = adam_kwargs(self.device)
-        extractor = self.policy_kwargs.get("features_extractor_class", BoxScalingExtractor)
-        if self._sees_normalized_obs() and issubclass(extractor, BoxScalingExtractor):
+        # Our MlpPolicy defaults to BoxScalingExtractor; any other policy class keeps its own default
+        default_extractor = BoxScalingExtractor if issubclass(self.policy_class, MlpPolicy) else None
+        extractor = self.policy_kwargs.get("features_extractor_class", default_extractor)
+        vec_normalize = self.get_vec_normalize_env()
+        normalized = vec_normalize is not None and vec_normalize.norm_obs
+        if normalized and extractor is not None and issubclass(extractor, BoxScalingExtractor):
             # VecNormalize has normalised the observations already; its observation_space keeps the raw bounds
             self.policy_kwargs["features_extractor_kwargs"] = {
                 "scale": False,
@@ -289,14 +293,10 @@ class BAEPPO(PPO):
             )
         return self._imagined_buffers[horizon]
 
-    def _sees_normalized_obs(self) -> bool:
-        vec_normalize = self.get_vec_normalize_env()
-        return vec_normalize is not None and vec_normalize.norm_obs
-
     def _observation_bounds(self) -> tuple[th.Tensor, th.Tensor]:
         """The observation space's bounds in the units the agent sees."""
         vec_normalize = self.get_vec_normalize_env()
-        if self._sees_normalized_obs():
+        if vec_normalize is not None and vec_normalize.norm_obs:
             # VecNormalize leaves ``observation_space`` in raw units while the agent sees (obs - mean) / std
             # clipped to ``clip_obs``; the statistics move, so only the clip bounds what it can ever see.
             bound = th.full(self.observation_space.shape, float(vec_normalize.clip_obs))  # type: ignore[arg-type]
