@@ -1,3 +1,5 @@
+import json
+
 import numpy as np
 import pytest
 from stable_baselines3.common.env_util import make_vec_env
@@ -46,7 +48,7 @@ def test_visitation_pictures():
 def test_runs_record_visits_and_the_report_draws_them(tmp_path):
     result = run_single("random", "sb3_bae/UnichainTV-v0", seed=0, total_timesteps=40)
     assert len(result.visits) == 50 and sum(result.visits) == 41  # 40 steps and the reset state
-    again = RunResult.from_dict(__import__("json").loads(result.to_json()))
+    again = RunResult.from_dict(json.loads(result.to_json()))
     assert again.visits == result.visits and again.key == result.key
     fractions = tv_fractions([result])
     assert fractions[("sb3_bae/UnichainTV-v0", "random")] == pytest.approx(result.visits[4] / 41)
@@ -55,7 +57,7 @@ def test_runs_record_visits_and_the_report_draws_them(tmp_path):
     assert tmp_path / "sb3_bae-UnichainTV-v0_visits.png" in paths
     assert "fraction of steps in the TV state" in (tmp_path / "results.md").read_text()
     # Results written before visits were recorded get no map
-    old = RunResult.from_dict({k: v for k, v in __import__("json").loads(result.to_json()).items() if k != "visits"})
+    old = RunResult.from_dict({k: v for k, v in json.loads(result.to_json()).items() if k != "visits"})
     assert old.visits == [] and plot_visits("sb3_bae/UnichainTV-v0", {"random": [old]}, tmp_path / "x.png") is None
 
 

@@ -28,6 +28,7 @@ __all__ = [
     "EnvSummary",
     "aggregate",
     "curve_band",
+    "draw_env",
     "env_slug",
     "format_mean_error",
     "group_results",
@@ -249,15 +250,14 @@ def markdown_table(results: Iterable[RunResult]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plot_env(env_id: str, methods: dict[str, list[RunResult]], path: str | os.PathLike) -> Path:
+def draw_env(env_id: str, methods: dict[str, list[RunResult]]) -> "object":
     """
     One figure for an env: coverage and cumulative return against real steps, the median of each method with
     its 25-75 % band.
 
     :param env_id: env id (the title)
     :param methods: method -> runs
-    :param path: PNG file to write
-    :return: the path
+    :return: the matplotlib figure
     """
     import matplotlib
 
@@ -275,11 +275,29 @@ def plot_env(env_id: str, methods: dict[str, list[RunResult]], path: str | os.Pa
     axes[1].set(xlabel="real steps", ylabel="cumulative extrinsic return")
     axes[0].legend(fontsize="small")
     fig.suptitle(f"{env_id}: median and 25-75% band over seeds")
+    return fig
+
+
+def _save(fig: "object", path: str | os.PathLike) -> Path:
+    import matplotlib.pyplot as plt
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    fig.savefig(path, dpi=120)  # type: ignore[attr-defined]
+    plt.close(fig)  # type: ignore[arg-type]
     return path
+
+
+def plot_env(env_id: str, methods: dict[str, list[RunResult]], path: str | os.PathLike) -> Path:
+    """
+    ``draw_env``'s figure as a PNG.
+
+    :param env_id: env id (the title)
+    :param methods: method -> runs
+    :param path: PNG file to write
+    :return: the path
+    """
+    return _save(draw_env(env_id, methods), path)
 
 
 def pooled_visits(runs: Sequence[RunResult]) -> np.ndarray | None:
@@ -302,8 +320,6 @@ def plot_visits(env_id: str, methods: dict[str, list[RunResult]], path: str | os
     :param path: PNG file to write
     :return: the path, ``None`` (nothing written) when no method has recorded visits
     """
-    import matplotlib.pyplot as plt
-
     from sb3_bae.metrics import draw_visitation, make_coverage_tracker
 
     visits = {method_label(method): pooled_visits(runs) for method, runs in methods.items()}
@@ -312,12 +328,7 @@ def plot_visits(env_id: str, methods: dict[str, list[RunResult]], path: str | os
         return None
     first_runs = next(iter(methods.values()))
     tracker = make_coverage_tracker(env_id, first_runs[0].env_kwargs)
-    fig = draw_visitation(tracker, visits, f"{env_id}: where the steps went (seeds pooled)")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(draw_visitation(tracker, visits, f"{env_id}: where the steps went (seeds pooled)"), path)
 
 
 def tv_fractions(results: Iterable[RunResult]) -> dict[tuple[str, str], float]:
