@@ -20,6 +20,7 @@ def test_registrations():
         "sb3_bae/UnichainTV-v0": 200,
         "sb3_bae/MountainCarSparse-v0": 400,
         "sb3_bae/PointUMaze-v0": 4000,
+        "sb3_bae/PointUMaze-v1": 4000,
         "sb3_bae/PointMediumMaze-v0": 5000,
         "sb3_bae/PointOpenMediumMaze-v0": 5000,
     }
@@ -35,6 +36,7 @@ def test_registrations():
     assert (chain.n_states, chain.start_state, chain.noise_var) == (50, 2, 0.01)
     chain = gym.make("sb3_bae/Unichain100-v0").unwrapped
     assert (chain.n_states, chain.start_state, chain.noise_var) == (100, 1, 0.0)
+    assert gym.spec("sb3_bae/PointUMaze-v1").kwargs == {"maze_name": "umaze", "maze_size_scaling": 2.0}
 
 
 @pytest.mark.slow

@@ -66,6 +66,7 @@ def test_paper_values_spelled_out():
         "sb3_bae/Unichain-v0": (200, 10),
         "sb3_bae/MountainCarSparse-v0": (400, 50),
         "sb3_bae/PointUMaze-v0": (4000, 500),
+        "sb3_bae/PointUMaze-v1": (4000, 500),
         "sb3_bae/PointMediumMaze-v0": (5000, 500),
     }
     for env_id, (horizon_t, warm_up) in expected.items():

@@ -76,6 +76,21 @@ sb3_bae/PointUMaze-v0:
   batch_size: 10
   callback:
   - sb3_bae.metrics.CoverageCallback
+sb3_bae/PointUMaze-v1:
+  n_timesteps: 4000
+  policy: MlpPolicy
+  dynamics: ensemble
+  learning_rate: 0.001
+  planning_epochs: 5
+  model_train_steps: 50
+  gamma: 0.99
+  learning_starts: 500
+  n_imagined: 10
+  horizon: 20
+  n_steps: 10
+  batch_size: 10
+  callback:
+  - sb3_bae.metrics.CoverageCallback
 sb3_bae/PointMediumMaze-v0:
   n_timesteps: 5000
   policy: MlpPolicy

@@ -81,6 +81,22 @@ sb3_bae/PointUMaze-v0:
   callback:
   - sb3_bae.metrics.CoverageCallback
   - sb3_bae.wrappers.IntrinsicRewardLogger
+sb3_bae/PointUMaze-v1:
+  n_timesteps: 4000
+  policy: MlpPolicy
+  n_steps: 40
+  batch_size: 40
+  n_epochs: 10
+  learning_rate: 0.0003
+  gamma: 0.99
+  gae_lambda: 0.95
+  ent_coef: 0.0
+  vec_env_wrapper:
+  - sb3_bae.wrappers.PredictionErrorBonus:
+      learning_starts: 16
+  callback:
+  - sb3_bae.metrics.CoverageCallback
+  - sb3_bae.wrappers.IntrinsicRewardLogger
 sb3_bae/PointMediumMaze-v0:
   n_timesteps: 5000
   policy: MlpPolicy

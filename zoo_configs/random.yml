@@ -21,6 +21,10 @@ sb3_bae/PointUMaze-v0:
   n_timesteps: 4000
   callback:
   - sb3_bae.metrics.CoverageCallback
+sb3_bae/PointUMaze-v1:
+  n_timesteps: 4000
+  callback:
+  - sb3_bae.metrics.CoverageCallback
 sb3_bae/PointMediumMaze-v0:
   n_timesteps: 5000
   callback:

@@ -13,6 +13,7 @@ id                                  setting (paper)                             
                                     shows the encoding of a random state)
 ``sb3_bae/MountainCarSparse-v0``    discrete Mountain Car, -1 per step, +100 at the goal                        400
 ``sb3_bae/PointUMaze-v0``           PointMaze U-maze (gymnasium-robotics' U_MAZE), reward 1 at the goal         4000
+``sb3_bae/PointUMaze-v1``           the paper's U-maze: the same map at cell size 2, reward 1 at the goal       4000
 ``sb3_bae/PointMediumMaze-v0``      gymnasium-robotics' corridor-style MEDIUM_MAZE, reward 1 at the goal        5000
 ``sb3_bae/PointOpenMediumMaze-v0``  the paper's medium maze: 8 x 8 open room, columns and wall ledges,          5000
                                     start and goal in opposite corners, cell size 0.5, reward 1 at the goal
@@ -61,6 +62,12 @@ _REGISTRATIONS: dict[str, tuple[str, dict[str, Any], int]] = {
     ),
     "sb3_bae/MountainCarSparse-v0": ("sb3_bae.envs.mountain_car:MountainCarSparseEnv", {}, 400),
     "sb3_bae/PointUMaze-v0": ("sb3_bae.envs.maze:PointMazeSparseEnv", {"maze_name": "umaze"}, 4000),
+    # Cell size 2: where the reactive methods cover about 40% as in the paper (docs/results/maze_calibration, issue 15)
+    "sb3_bae/PointUMaze-v1": (
+        "sb3_bae.envs.maze:PointMazeSparseEnv",
+        {"maze_name": "umaze", "maze_size_scaling": 2.0},
+        4000,
+    ),
     "sb3_bae/PointMediumMaze-v0": ("sb3_bae.envs.maze:PointMazeSparseEnv", {"maze_name": "medium"}, 5000),
     # Cell size 0.5: where pi-Entropy solves the paper's fraction of seeds (docs/results/maze_calibration, issue 15)
     "sb3_bae/PointOpenMediumMaze-v0": (

@@ -26,6 +26,7 @@ PAPER_SETTINGS: dict[str, dict[str, Any]] = {
     "sb3_bae/UnichainTV-v0": {"learning_starts": 10, "n_imagined": 10, "horizon": 200},
     "sb3_bae/MountainCarSparse-v0": {"learning_starts": 50, "n_imagined": 10, "horizon": 100},
     "sb3_bae/PointUMaze-v0": {"learning_starts": 500, "n_imagined": 10, "horizon": 20},
+    "sb3_bae/PointUMaze-v1": {"learning_starts": 500, "n_imagined": 10, "horizon": 20},
     "sb3_bae/PointMediumMaze-v0": {"learning_starts": 500, "n_imagined": 10, "horizon": 20},
     "sb3_bae/PointOpenMediumMaze-v0": {"learning_starts": 500, "n_imagined": 10, "horizon": 20},
 }
