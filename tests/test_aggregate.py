@@ -97,8 +97,15 @@ def test_summarize_group():
     assert row.coverage_error == pytest.approx(1.645 * stats.sem([1.0, 0.4, 0.4]))
     assert row.return_mean == pytest.approx(2 / 3)
     assert row.return_error == pytest.approx(1.645 * stats.sem([1, 1, 0]))
+    assert row.mean_steps_to_goal == pytest.approx(2.5)
+    assert row.steps_error == pytest.approx(1.645 * stats.sem([3, 2]))
+    # The unsolved seed counts as its T (3 steps)
+    assert row.mean_steps_censored == pytest.approx((3 + 2 + 3) / 3)
+    assert row.steps_censored_error == pytest.approx(1.645 * stats.sem([3, 2, 3]))
     unsolved = summarize_group([make_result("random", 0, [0.1])])
     assert unsolved.n_solved == 0 and unsolved.median_steps_to_goal is None
+    assert unsolved.mean_steps_to_goal is None and unsolved.steps_error is None
+    assert unsolved.mean_steps_censored == 1 and unsolved.steps_censored_error is None
     assert unsolved.coverage_error is None and unsolved.return_error is None
 
 

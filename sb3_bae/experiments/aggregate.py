@@ -130,6 +130,11 @@ class EnvSummary:
     :param return_error: its 90 % Monte Carlo standard error, ``None`` for one seed
     :param n_solved: seeds that reached the goal
     :param median_steps_to_goal: median steps to goal over the solved seeds (``None`` if none)
+    :param mean_steps_to_goal: mean steps to goal over the solved seeds (``None`` if none)
+    :param steps_error: its 90 % Monte Carlo standard error (``None`` for fewer than two solved seeds)
+    :param mean_steps_censored: mean steps to goal over every seed, an unsolved run counted as its T (the
+        run's real steps): a figure that does not drop the failures
+    :param steps_censored_error: its 90 % Monte Carlo standard error, ``None`` for one seed
     :param mean_seconds: mean wall seconds per run
     :param mean_phase_seconds: mean seconds per run of each phase the runners timed (``time_<phase>`` extras:
         ``fit``, ``imagine``, ``update`` for BAE, ``bonus`` and ``model_fit`` for the bonus wrappers)
@@ -145,6 +150,10 @@ class EnvSummary:
     n_solved: int
     median_steps_to_goal: float | None
     mean_seconds: float
+    mean_steps_to_goal: float | None = None
+    steps_error: float | None = None
+    mean_steps_censored: float = 0.0
+    steps_censored_error: float | None = None
     mean_phase_seconds: dict[str, float] = dataclasses.field(default_factory=dict)
 
 
@@ -167,6 +176,9 @@ def summarize_group(runs: Sequence[RunResult]) -> EnvSummary:
     coverage = [run.coverage[-1] if run.coverage else run.final_coverage for run in runs]
     returns = [run.returns[-1] if run.returns else 0.0 for run in runs]
     steps = [run.steps_to_goal for run in runs if run.solved and run.steps_to_goal is not None]
+    censored = [
+        run.steps_to_goal if run.solved and run.steps_to_goal is not None else run.total_timesteps for run in runs
+    ]
     return EnvSummary(
         env_id=runs[0].env_id,
         method=runs[0].method,
@@ -179,6 +191,10 @@ def summarize_group(runs: Sequence[RunResult]) -> EnvSummary:
         median_steps_to_goal=float(np.median(steps)) if steps else None,
         mean_seconds=float(np.mean([run.wall_seconds for run in runs])),
         mean_phase_seconds=_phase_seconds(runs),
+        mean_steps_to_goal=float(np.mean(steps)) if steps else None,
+        steps_error=mc_standard_error(steps),
+        mean_steps_censored=float(np.mean(censored)),
+        steps_censored_error=mc_standard_error(censored),
     )
 
 
@@ -212,9 +228,11 @@ def latest_results(results: Iterable[RunResult]) -> list[RunResult]:
 def markdown_table(results: Iterable[RunResult]) -> str:
     """
     The paper's table: per (env, method), mean +- 90 % MC standard error at termination of the coverage and the
-    cumulative extrinsic return (``n/a`` for a single seed, which has no standard error), seeds solved and the
-    median steps to goal over the solved seeds, the mean seconds per run and, where the runners timed them, the
-    mean seconds per run of each phase (BAE: fit / imagine / update).
+    cumulative extrinsic return (``n/a`` for a single seed, which has no standard error), seeds solved, the
+    median and the mean +- s.e. of the steps to goal over the solved seeds, the mean +- s.e. of the steps to goal
+    with an unsolved run counted as its T (the paper's Table 1 gives a mean and its s.e.; it does not say how
+    it counts failures), the mean seconds per run and, where the runners timed them, the mean seconds per run
+    of each phase (BAE: fit / imagine / update).
 
     :param results: runs
     :return: a Markdown table
@@ -227,6 +245,8 @@ def markdown_table(results: Iterable[RunResult]) -> str:
         "final return (mean +- 90% MC s.e.)",
         "solved",
         "median steps to goal",
+        "mean steps to goal (+- 90% MC s.e.)",
+        "mean steps, unsolved as T (+- 90% MC s.e.)",
         "s / run",
         "of which (s / run)",
     ]
@@ -235,6 +255,9 @@ def markdown_table(results: Iterable[RunResult]) -> str:
         for method, runs in methods.items():
             row = summarize_group(runs)
             steps = "-" if row.median_steps_to_goal is None else f"{row.median_steps_to_goal:g}"
+            mean_steps = (
+                "-" if row.mean_steps_to_goal is None else format_mean_error(row.mean_steps_to_goal, row.steps_error, ".0f")
+            )
             cells = [
                 env_id,
                 method_label(method),
@@ -243,6 +266,8 @@ def markdown_table(results: Iterable[RunResult]) -> str:
                 format_mean_error(row.return_mean, row.return_error, ".3g", ".2g"),
                 f"{row.n_solved}/{row.n}",
                 steps,
+                mean_steps,
+                format_mean_error(row.mean_steps_censored, row.steps_censored_error, ".0f"),
                 f"{row.mean_seconds:.3g}",
                 ", ".join(f"{phase} {seconds:.3g}" for phase, seconds in row.mean_phase_seconds.items()) or "-",
             ]
