@@ -176,9 +176,7 @@ def summarize_group(runs: Sequence[RunResult]) -> EnvSummary:
     coverage = [run.coverage[-1] if run.coverage else run.final_coverage for run in runs]
     returns = [run.returns[-1] if run.returns else 0.0 for run in runs]
     steps = [run.steps_to_goal for run in runs if run.solved and run.steps_to_goal is not None]
-    censored = [
-        run.steps_to_goal if run.solved and run.steps_to_goal is not None else run.total_timesteps for run in runs
-    ]
+    censored = [run.steps_to_goal if run.solved and run.steps_to_goal is not None else run.total_timesteps for run in runs]
     return EnvSummary(
         env_id=runs[0].env_id,
         method=runs[0].method,
