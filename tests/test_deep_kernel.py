@@ -172,3 +172,20 @@ def test_unvisited_chain_states_keep_more_information_gain_than_visited_ones() -
     visited = model.information_gain(th.as_tensor(env.encode(np.arange(5, 15))), right)
     unvisited = model.information_gain(th.as_tensor(env.encode(np.arange(36, 46))), right)
     assert unvisited.min() > 3 * visited.max()
+
+
+def test_input_skip_puts_the_state_in_the_features(line_spaces) -> None:
+    model = DeepKernelDynamics(*line_spaces, input_skip=True)
+    extractor = model.feature_extractor
+    inputs = th.randn(6, model.input_dim)
+    with th.no_grad():
+        features = extractor(inputs)
+        network = extractor.net(inputs[:, : model.obs_dim])
+    assert features.shape == (6, model.obs_dim + extractor.net.feature_dim + model.action_encoder.dim)
+    th.testing.assert_close(features[:, : model.obs_dim], inputs[:, : model.obs_dim])
+    th.testing.assert_close(features[:, model.obs_dim : -model.action_encoder.dim], network)
+    # so feature distances never fall below state distances, which the network alone does not promise
+    states = inputs[:, : model.obs_dim]
+    assert (th.pdist(features[:, : -model.action_encoder.dim]) >= th.pdist(states) - 1e-6).all()
+    with pytest.raises(ValueError, match="input_skip"):
+        DeepKernelDynamics(*line_spaces, input_skip=True, state_features=False)
