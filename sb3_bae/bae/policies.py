@@ -10,29 +10,90 @@ Other distributions (gSDE, squashed Gaussians, multi-categorical, Bernoulli) tak
 
 import math
 
+import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.distributions import CategoricalDistribution, DiagGaussianDistribution
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.type_aliases import Schedule
+from torch import nn
 
 from sb3_bae.common.torch_layers import BoxScalingExtractor
 
-__all__ = ["MlpPolicy", "action_bounds", "log_prob_and_values", "sample_actions", "to_env_actions"]
+__all__ = ["BoundedMean", "MlpPolicy", "action_bounds", "log_prob_and_values", "sample_actions", "to_env_actions"]
+
+
+class BoundedMean(nn.Module):
+    """
+    The Gaussian policy's mean kept inside a ``Box``: ``centre + half_width * tanh(linear(latent))``.
+
+    The samples are not squashed (their log-probabilities stay SB3's diagonal Gaussian's); only the mean cannot
+    leave the bounds, so clipping the samples to the bounds never maps all of them to one corner.
+
+    :param linear: the layer that gave the unbounded mean (SB3's ``action_net``)
+    :param low: lower bounds of the action space
+    :param high: upper bounds of the action space
+    """
+
+    centre: th.Tensor
+    half_width: th.Tensor
+
+    def __init__(self, linear: nn.Linear, low: np.ndarray, high: np.ndarray) -> None:
+        super().__init__()
+        self.linear = linear
+        self.register_buffer("centre", th.as_tensor((high + low) / 2.0, dtype=th.float32))
+        self.register_buffer("half_width", th.as_tensor((high - low) / 2.0, dtype=th.float32))
+
+    def forward(self, latent: th.Tensor) -> th.Tensor:
+        return self.centre + self.half_width * th.tanh(self.linear(latent))
 
 
 class MlpPolicy(ActorCriticPolicy):
     """
     SB3's ``ActorCriticPolicy`` (``"MlpPolicy"``) whose default feature extractor maps the bounded observation
-    dimensions to [-1, 1] (``BoxScalingExtractor``); every argument is ``ActorCriticPolicy``'s.
+    dimensions to [-1, 1] (``BoxScalingExtractor``) and whose Gaussian mean stays inside a bounded ``Box`` action
+    space (``BoundedMean``); every other argument is ``ActorCriticPolicy``'s.
+
+    Why the bounded mean: without an entropy bonus, SB3's unbounded mean drifts past the bounds (measured on the
+    U-maze, issue 15: a mean of (-2.6, -3.0) with std 0.47, every imagined action clipped to the same corner
+    force), after which all imagined trajectories are alike, the advantages carry no signal about the action
+    and the agent stays pressed against a wall.
 
     :param args: positional arguments of ``ActorCriticPolicy``
     :param features_extractor_class: the feature extractor (``FlattenExtractor`` gives SB3's unscaled inputs)
+    :param bounded_mean: keep the Gaussian mean inside a bounded ``Box`` action space (no effect on other spaces,
+        on gSDE or on squashed policies)
     :param kwargs: keyword arguments of ``ActorCriticPolicy``
     """
 
-    def __init__(self, *args, features_extractor_class: type[BaseFeaturesExtractor] = BoxScalingExtractor, **kwargs) -> None:
+    def __init__(
+        self,
+        *args,
+        features_extractor_class: type[BaseFeaturesExtractor] = BoxScalingExtractor,
+        bounded_mean: bool = True,
+        **kwargs,
+    ) -> None:
+        self.bounded_mean = bounded_mean
         super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        super()._build(lr_schedule)
+        space = self.action_space
+        bounded_box = isinstance(space, spaces.Box) and bool(
+            np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))
+        )
+        if (
+            self.bounded_mean
+            and bounded_box
+            and isinstance(self.action_dist, DiagGaussianDistribution)
+            and not self.squash_output
+        ):
+            # The same Linear (already initialised and in the optimiser) inside the bound.
+            self.action_net = BoundedMean(self.action_net, space.low, space.high)
+
+    def _get_constructor_parameters(self) -> dict:
+        return {**super()._get_constructor_parameters(), "bounded_mean": self.bounded_mean}
 
 
 def _has_lean_path(policy: ActorCriticPolicy) -> bool:

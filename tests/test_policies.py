@@ -1,0 +1,84 @@
+"""BAEPPO's MlpPolicy: the Gaussian mean kept inside a bounded Box action space."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import ActorCriticPolicy
+from torch import nn
+
+from sb3_bae import BAEPPO
+from sb3_bae.bae.policies import BoundedMean, MlpPolicy, log_prob_and_values, sample_actions
+
+
+def _policy(action_space: spaces.Space, **kwargs) -> MlpPolicy:
+    observation_space = spaces.Box(-np.inf, np.inf, (3,), np.float32)
+    return MlpPolicy(observation_space, action_space, lambda _: 1e-3, **kwargs)
+
+
+def test_bounded_mean_is_tanh_of_the_linear_layer_between_the_bounds() -> None:
+    low, high = np.array([-1.0, 0.0], np.float32), np.array([1.0, 4.0], np.float32)
+    layer = nn.Linear(5, 2)
+    bounded = BoundedMean(layer, low, high)
+    latent = 100.0 * th.randn(64, 5)  # far into tanh's tails
+    with th.no_grad():
+        mean = bounded(latent)
+        expected = th.tensor([0.0, 2.0]) + th.tensor([1.0, 2.0]) * th.tanh(layer(latent))
+    th.testing.assert_close(mean, expected)
+    assert (mean >= th.as_tensor(low)).all() and (mean <= th.as_tensor(high)).all()
+
+
+def test_mean_stays_inside_the_box_whatever_the_weights() -> None:
+    policy = _policy(spaces.Box(-2.0, 2.0, (2,), np.float32))
+    assert isinstance(policy.action_net, BoundedMean)
+    with th.no_grad():
+        policy.action_net.linear.weight.fill_(50.0)  # SB3's mean would be hundreds
+        obs = th.randn(32, 3) * 10
+        mean = policy.get_distribution(obs).distribution.mean
+    assert mean.abs().max() <= 2.0
+    # the layer is the optimiser's: the wrap adds no parameter and loses none
+    optimised = {id(p) for group in policy.optimizer.param_groups for p in group["params"]}
+    assert {id(p) for p in policy.parameters()} == optimised
+
+
+def test_lean_calls_agree_with_sb3_on_the_bounded_mean() -> None:
+    policy = _policy(spaces.Box(-1.0, 1.0, (2,), np.float32))
+    obs = th.randn(16, 3)
+    actions = th.randn(16, 2)
+    with th.no_grad():
+        values, log_prob, _ = policy.evaluate_actions(obs, actions)
+        lean_log_prob, lean_values = log_prob_and_values(policy, obs, actions)
+        th.manual_seed(0)
+        drawn = sample_actions(policy, obs)
+        th.manual_seed(0)
+        mean = policy.get_distribution(obs).distribution.mean
+    th.testing.assert_close(lean_log_prob, log_prob)
+    th.testing.assert_close(lean_values, values.flatten())
+    assert drawn.shape == mean.shape
+
+
+@pytest.mark.parametrize(
+    ("action_space", "kwargs"),
+    [
+        (spaces.Discrete(3), {}),
+        (spaces.Box(-np.inf, np.inf, (2,), np.float32), {}),
+        (spaces.Box(-1.0, 1.0, (2,), np.float32), {"bounded_mean": False}),
+        (spaces.Box(-1.0, 1.0, (2,), np.float32), {"use_sde": True}),
+    ],
+)
+def test_left_as_sb3_builds_it(action_space: spaces.Space, kwargs: dict) -> None:
+    assert not isinstance(_policy(action_space, **kwargs).action_net, BoundedMean)
+
+
+def test_bounded_mean_survives_save_and_load(tmp_path) -> None:
+    model = BAEPPO("MlpPolicy", gym.make("Pendulum-v1"), learning_starts=4, n_steps=8, batch_size=8, seed=0)
+    model.learn(10)
+    model.save(tmp_path / "model.zip")
+    loaded = BAEPPO.load(tmp_path / "model.zip")
+    assert isinstance(loaded.policy.action_net, BoundedMean)
+    obs = np.random.default_rng(0).normal(size=(4, 3)).astype(np.float32)
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+    # SB3's policy class is still accepted and keeps SB3's unbounded mean
+    plain = BAEPPO(ActorCriticPolicy, gym.make("Pendulum-v1"), learning_starts=4, n_steps=8, batch_size=8, seed=0)
+    assert isinstance(plain.policy.action_net, nn.Linear)
