@@ -4,7 +4,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.policies import ActorCriticPolicy
 
+from sb3_bae.bae.policies import BoundedMean, MlpPolicy
 from sb3_bae.experiments.runner import get_runner
 from sb3_bae.experiments.settings import ENTROPY_COEF, PPO_SETTINGS
 from sb3_bae.wrappers import PredictionErrorBonus, VIMEBonus, find_bonus_wrapper
@@ -26,7 +28,12 @@ class Recorder(BaseCallback):
 
     def _on_training_start(self) -> None:
         self.wrapper = find_bonus_wrapper(self.training_env)
-        self.settings = {"n_steps": self.model.n_steps, "ent_coef": self.model.ent_coef, "seed": self.model.seed}
+        self.settings = {
+            "n_steps": self.model.n_steps,
+            "ent_coef": self.model.ent_coef,
+            "seed": self.model.seed,
+            "policy_class": type(self.model.policy),
+        }
 
     def _on_step(self) -> bool:
         self.steps += 1
@@ -90,6 +97,19 @@ def test_same_seed_same_run() -> None:
         runs.append((callback.extrinsic, callback.wrapper.last_bonus.copy()))
     assert runs[0][0] == runs[1][0]
     np.testing.assert_array_equal(runs[0][1], runs[1][1])
+
+
+def test_policy_by_alias_class_or_import_path() -> None:
+    for policy, expected in [
+        ("MlpPolicy", ActorCriticPolicy),
+        ("sb3_bae.bae.policies.MlpPolicy", MlpPolicy),
+        (MlpPolicy, MlpPolicy),
+    ]:
+        callback = Recorder()
+        train_ppo_entropy("Pendulum-v1", 0, 16, callback, {}, policy=policy, n_steps=8, batch_size=8)
+        assert callback.settings["policy_class"] is expected
+    # BAE's policy keeps the mean of Pendulum's bounded torque inside the bounds
+    assert isinstance(callback.model.policy.action_net, BoundedMean)
 
 
 def test_wrapper_kwargs_without_bonus_raise() -> None:

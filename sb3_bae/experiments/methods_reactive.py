@@ -52,6 +52,7 @@ def train_ppo(
     bonus: type[IntrinsicRewardVecEnv] | str | None = None,
     wrapper_kwargs: dict[str, Any] | None = None,
     n_envs: int = 1,
+    policy: str | type = "MlpPolicy",
     **ppo_kwargs: Any,
 ) -> dict[str, Any]:
     """
@@ -66,6 +67,8 @@ def train_ppo(
         (``"sb3_bae.wrappers.VIMEBonus"``), None for plain PPO
     :param wrapper_kwargs: keyword arguments of the wrapper, over ``WRAPPER_SETTINGS``
     :param n_envs: number of environments (the paper's protocol: 1)
+    :param policy: SB3's policy alias (``"MlpPolicy"``), a policy class, or a class's import path (BAEPPO's
+        ``"sb3_bae.bae.policies.MlpPolicy"``, to compare with BAE's policy on the same footing)
     :param ppo_kwargs: ``PPO`` keyword arguments, over ``PPO_SETTINGS`` (classes in ``policy_kwargs`` may be given
         by import path)
     :return: ``{}`` for plain PPO, else ``{"time_bonus": ..., "time_model_fit": ...}`` in seconds
@@ -85,7 +88,9 @@ def train_ppo(
         settings = {**PPO_SETTINGS, **ppo_kwargs}
         if "policy_kwargs" in settings:
             settings["policy_kwargs"] = resolve_classes(settings["policy_kwargs"])
-        model = PPO("MlpPolicy", env, seed=seed, device="cpu", **settings)
+        if isinstance(policy, str) and policy not in PPO.policy_aliases:
+            policy = import_object(policy)
+        model = PPO(policy, env, seed=seed, device="cpu", **settings)
         model.learn(total_timesteps, callback=CallbackList([*callbacks, _StopAtTimesteps(total_timesteps)]))
     finally:
         env.close()
