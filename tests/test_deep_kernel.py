@@ -10,7 +10,13 @@ from gymnasium import spaces
 from scipy.spatial.distance import pdist
 
 from sb3_bae.dynamics import make_dynamics
-from sb3_bae.dynamics.deep_kernel import DeepKernelDynamics, ResidualFeatureExtractor, SpectralNormLimit, initial_lengthscale
+from sb3_bae.dynamics.deep_kernel import (
+    DeepKernelDynamics,
+    InputSkip,
+    ResidualFeatureExtractor,
+    SpectralNormLimit,
+    initial_lengthscale,
+)
 from sb3_bae.envs.unichain import UnichainEnv
 
 
@@ -127,8 +133,8 @@ def test_make_dynamics_and_state_dict_round_trip(action_space: spaces.Space) -> 
 
 
 def test_state_features_keep_the_action_out_of_the_network(line_spaces) -> None:
-    joint = DeepKernelDynamics(*line_spaces, state_features=False)
-    split = DeepKernelDynamics(*line_spaces, state_features=True)
+    joint = DeepKernelDynamics(*line_spaces, state_features=False, input_skip=False)
+    split = DeepKernelDynamics(*line_spaces, state_features=True, input_skip=False)
     assert joint.feature_extractor.first.in_features == joint.input_dim
     assert split.feature_extractor.net.first.in_features == split.obs_dim
     inputs = th.randn(5, split.input_dim)
@@ -174,18 +180,24 @@ def test_unvisited_chain_states_keep_more_information_gain_than_visited_ones() -
     assert unvisited.min() > 3 * visited.max()
 
 
-def test_input_skip_puts_the_state_in_the_features(line_spaces) -> None:
-    model = DeepKernelDynamics(*line_spaces, input_skip=True)
+def test_input_skip_puts_the_inputs_in_the_features(line_spaces) -> None:
+    model = DeepKernelDynamics(*line_spaces)  # the default
     extractor = model.feature_extractor
+    assert isinstance(extractor.net, InputSkip)
+    network = extractor.net.network
     inputs = th.randn(6, model.input_dim)
     with th.no_grad():
         features = extractor(inputs)
-        network = extractor.net(inputs[:, : model.obs_dim])
-    assert features.shape == (6, model.obs_dim + extractor.net.feature_dim + model.action_encoder.dim)
+        network_features = network(inputs[:, : model.obs_dim])
+    assert features.shape == (6, model.obs_dim + network.feature_dim + model.action_encoder.dim)
     th.testing.assert_close(features[:, : model.obs_dim], inputs[:, : model.obs_dim])
-    th.testing.assert_close(features[:, model.obs_dim : -model.action_encoder.dim], network)
+    th.testing.assert_close(features[:, model.obs_dim : -model.action_encoder.dim], network_features)
     # so feature distances never fall below state distances, which the network alone does not promise
     states = inputs[:, : model.obs_dim]
     assert (th.pdist(features[:, : -model.action_encoder.dim]) >= th.pdist(states) - 1e-6).all()
-    with pytest.raises(ValueError, match="input_skip"):
-        DeepKernelDynamics(*line_spaces, input_skip=True, state_features=False)
+    assert extractor.spectral_layers() == network.spectral_layers()
+    # joint features: [s, enc(a), f(s, a)]
+    joint = DeepKernelDynamics(*line_spaces, state_features=False)
+    with th.no_grad():
+        th.testing.assert_close(joint.feature_extractor(inputs)[:, : model.input_dim], inputs)
+    assert joint.feature_extractor.feature_dim == model.input_dim + joint.feature_extractor.network.feature_dim

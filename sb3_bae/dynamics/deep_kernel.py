@@ -20,6 +20,7 @@ from sb3_bae.dynamics.svgp import VariationalGPHead, check_variational, fit_vari
 
 __all__ = [
     "DeepKernelDynamics",
+    "InputSkip",
     "ResidualFeatureExtractor",
     "SpectralNormLimit",
     "StateFeaturesWithAction",
@@ -150,27 +151,52 @@ class ResidualFeatureExtractor(nn.Module):
         return hidden
 
 
+class InputSkip(nn.Module):
+    """
+    A feature network's inputs next to its features, ``[x, f(x)]``.
+
+    Distances between feature vectors are then at least the distances between the inputs, whatever the network
+    does: its spectrally normalised layers are bounded from above only, so on their own they may shrink an input
+    direction the training data do not need (measured on Mountain Car, issue 13: the position) and leave the GP's
+    uncertainty blind to it.
+
+    :param network: the feature network (``ResidualFeatureExtractor``)
+    :param input_dim: number of input features
+    """
+
+    def __init__(self, network: ResidualFeatureExtractor, input_dim: int) -> None:
+        super().__init__()
+        self.network = network
+        self.feature_dim = input_dim + network.feature_dim
+
+    def spectral_layers(self) -> list[nn.Linear]:
+        """Every spectrally normalised linear layer of the network."""
+        return self.network.spectral_layers()
+
+    def forward(self, inputs: th.Tensor) -> th.Tensor:
+        """
+        :param inputs: ``(batch, input_dim)``
+        :return: ``(batch, input_dim + network.feature_dim)``
+        """
+        return th.cat([inputs, self.network(inputs)], dim=-1)
+
+
 class StateFeaturesWithAction(nn.Module):
     """
     Deep-kernel inputs ``[f_h(s), enc(a)]``: the network maps the state only and the action joins the GP input
     (the paper's ``f_h : S -> H`` and ``f_s : H x A -> S``), so the GP's ARD lengthscales keep actions apart
     however the network has bent the state space.
 
-    With ``input_skip`` the state itself joins too, ``[s, f_h(s), enc(a)]``: feature distances are then at least
-    the state distances, whatever the network does with them (its layers are bounded from above only).
-
     :param obs_dim: number of state features at the start of each input row
     :param action_dim: number of encoded action features after them
-    :param extractor: the feature network for the states
-    :param input_skip: put the (normalised) state itself in the features as well
+    :param extractor: the feature network for the states (``ResidualFeatureExtractor`` or ``InputSkip``)
     """
 
-    def __init__(self, obs_dim: int, action_dim: int, extractor: ResidualFeatureExtractor, input_skip: bool = False) -> None:
+    def __init__(self, obs_dim: int, action_dim: int, extractor: nn.Module) -> None:
         super().__init__()
         self.obs_dim = obs_dim
         self.net = extractor
-        self.input_skip = input_skip
-        self.feature_dim = extractor.feature_dim + action_dim + (obs_dim if input_skip else 0)
+        self.feature_dim = extractor.feature_dim + action_dim
 
     def spectral_layers(self) -> list[nn.Linear]:
         """Every spectrally normalised linear layer of the network."""
@@ -181,9 +207,7 @@ class StateFeaturesWithAction(nn.Module):
         :param inputs: normalised ``(batch, obs_dim + action_dim)``
         :return: ``(batch, feature_dim)``
         """
-        states = inputs[:, : self.obs_dim]
-        parts = [states, self.net(states)] if self.input_skip else [self.net(states)]
-        return th.cat([*parts, inputs[:, self.obs_dim :]], dim=-1)
+        return th.cat([self.net(inputs[:, : self.obs_dim]), inputs[:, self.obs_dim :]], dim=-1)
 
 
 @th.no_grad()
@@ -243,9 +267,11 @@ class DeepKernelDynamics(DynamicsModel):
         network, the outputscale of one output shrank to 0.02 after 80 noisy-Unichain transitions (the
         chain test in ``tests/test_deep_kernel.py``), which left unvisited states with the information gain
         of visited ones
-    :param input_skip: with ``state_features``, the GP sees the normalised state next to the network's features
-        (``[s, f_h(s), enc(a)]``), so that no state direction can vanish from the features. Measured on Mountain
-        Car (issue 13): without it the information gain of two stuck seeds did not depend on the position at all
+    :param input_skip: the GP sees the network's normalised inputs next to its features (``InputSkip``; with
+        ``state_features``: ``[s, f_h(s), enc(a)]``), so that no input direction can vanish from the features.
+        Measured over 20 seeds each (issues 13, 14): BAE DK solved Mountain Car 17/20 with it and 15/20 without (the
+        information gain of the stuck seeds did not depend on the position at all), Unichain-v0 20/20 and 17/20,
+        Unichain100-v0 with it and 11/20 without
     :param variational: ``"gradient"``: ``q(v)`` is trained by Adam with the network and the GP's
         hyperparameters; ``"closed_form"``: ``q(v)`` is set to its ELBO optimum for the current features before
         every step (``VariationalGPHead.set_optimal_variational_distribution``). Measured on the noisy-chain test
@@ -276,7 +302,7 @@ class DeepKernelDynamics(DynamicsModel):
         jitter: float = 1e-6,
         state_features: bool = True,
         learn_outputscale: bool = False,
-        input_skip: bool = False,
+        input_skip: bool = True,
         variational: Literal["closed_form", "gradient"] = "gradient",
     ) -> None:
         super().__init__(observation_space, action_space, learning_rate)
@@ -289,16 +315,16 @@ class DeepKernelDynamics(DynamicsModel):
         self.batch_size = batch_size
         self.beta = beta
         self.lengthscale_ratio = lengthscale_ratio
-        if input_skip and not state_features:
-            raise ValueError("input_skip needs state_features=True")
         self.state_features = state_features
         self.input_skip = input_skip
         network_input_dim = self.obs_dim if state_features else self.input_dim
-        network = ResidualFeatureExtractor(
+        network: nn.Module = ResidualFeatureExtractor(
             network_input_dim, hidden_sizes, spectral_coefficient, n_power_iterations, dropout, activation_fn
         )
+        if input_skip:
+            network = InputSkip(network, network_input_dim)
         self.feature_extractor: nn.Module = (
-            StateFeaturesWithAction(self.obs_dim, self.action_encoder.dim, network, input_skip) if state_features else network
+            StateFeaturesWithAction(self.obs_dim, self.action_encoder.dim, network) if state_features else network
         )
         self.head = VariationalGPHead(
             self.feature_extractor.feature_dim,
