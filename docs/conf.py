@@ -22,7 +22,7 @@ extensions = [
 ]
 source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
 root_doc = "index"
-exclude_patterns = ["_build", "results/stream", "**/runs.jsonl", "results/maze_calibration/*.py"]
+exclude_patterns = ["_build", "results/stream", "**/runs.jsonl", "results/maze_calibration/*.py", "results/*.py"]
 
 autodoc_default_options = {"members": True, "show-inheritance": True}
 autodoc_member_order = "bysource"

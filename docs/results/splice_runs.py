@@ -1,0 +1,51 @@
+"""
+Replace one method's runs in a committed results file with runs made under an explicit setting that has since
+become that method's default, and redraw the report.
+
+Used for BAE DK's ``input_skip`` (docs/results/deep_kernel_input_skip.md): its 20-seed screens ran with
+``--method-kwargs '{"bae_deep_kernel": {"dynamics_kwargs": {"input_skip": true}}}'``; with ``input_skip=True`` the
+model default, a run without method kwargs computes the same thing (checked bit for bit on a Mountain Car seed),
+so the screens' lines are written with empty method kwargs, which is how a rerun of the suite would key them.
+
+    python docs/results/splice_runs.py results/mc_dk_skip/runs.jsonl docs/results/mountain_car \
+        --method bae_deep_kernel --setting '{"dynamics_kwargs": {"input_skip": true}}'
+"""
+
+import argparse
+import dataclasses
+import json
+import os
+from pathlib import Path
+
+from sb3_bae.experiments.aggregate import aggregate, latest_results
+from sb3_bae.experiments.results import load_results
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[1])
+    parser.add_argument("source", help="runs.jsonl holding the runs made with the explicit setting")
+    parser.add_argument("report_dir", help="committed report folder (its runs.jsonl is rewritten, its report redrawn)")
+    parser.add_argument("--method", required=True, help="the method whose runs are replaced")
+    parser.add_argument("--setting", required=True, help="the method kwargs (JSON) that are now the default")
+    args = parser.parse_args()
+    setting = json.loads(args.setting)
+    replacements = [run for run in load_results(args.source) if run.method == args.method]
+    for run in replacements:
+        if run.method_kwargs != setting:
+            raise SystemExit(f"{args.source}: seed {run.seed} ran with {run.method_kwargs}, not {setting}")
+    replacements = [dataclasses.replace(run, method_kwargs={}) for run in replacements]
+    target = Path(args.report_dir) / "runs.jsonl"
+    by_seed = {(run.env_id, run.seed): run for run in replacements}
+    # In place, so that the table keeps its order of methods
+    runs = [by_seed.pop((run.env_id, run.seed), run) if run.method == args.method else run for run in load_results(target)]
+    runs = latest_results(runs + list(by_seed.values()))
+    envs = {run.env_id for run in replacements}
+    tmp = target.with_suffix(".tmp")
+    tmp.write_text("".join(run.to_json() + "\n" for run in runs))
+    os.replace(tmp, target)
+    aggregate(runs, args.report_dir)
+    print(f"{target}: {len(replacements)} runs of {args.method} replaced ({', '.join(sorted(envs))})")
+
+
+if __name__ == "__main__":
+    main()
