@@ -5,7 +5,7 @@ import sys
 
 sys.path.insert(0, os.path.abspath(".."))
 
-import sb3_bae  # noqa: E402
+import sb3_bae
 
 project = "sb3-bae"
 author = "sb3-bae contributors"
