@@ -80,9 +80,7 @@ class MlpPolicy(ActorCriticPolicy):
     def _build(self, lr_schedule: Schedule) -> None:
         super()._build(lr_schedule)
         space = self.action_space
-        bounded_box = isinstance(space, spaces.Box) and bool(
-            np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))
-        )
+        bounded_box = isinstance(space, spaces.Box) and space.is_bounded("both")
         if (
             self.bounded_mean
             and bounded_box
