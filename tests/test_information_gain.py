@@ -12,6 +12,8 @@ from sb3_bae.exploration.information_gain import (
     gaussian_information_gain,
     gaussian_kl_divergence,
     jensen_renyi_divergence,
+    mixture_information,
+    pairwise_distance_information,
 )
 
 
@@ -148,3 +150,84 @@ def test_gaussian_kl_sums_elements_and_matches_torch_distributions():
     assert gaussian_kl_divergence(mean_q, var_q, mean_q, var_q).item() == pytest.approx(0.0, abs=1e-12)
     # Not symmetric in general.
     assert abs(kl.item() - gaussian_kl_divergence(mean_p, var_p, mean_q, var_q).item()) > 1e-3
+
+
+def _mixture_member_information(means: np.ndarray, variances: np.ndarray) -> float:
+    """I(x; member) of a uniform 1-d Gaussian mixture by numerical integration: H(mixture) - mean H(member)."""
+    scales = np.sqrt(variances)
+
+    def mixture_density(x: float) -> float:
+        return float(np.mean(stats.norm.pdf(x, means, scales)))
+
+    def integrand(x: float) -> float:
+        density = mixture_density(x)
+        return -density * math.log(density) if density > 0 else 0.0
+
+    low, high = float(np.min(means - 12 * scales)), float(np.max(means + 12 * scales))
+    mixture_entropy, _ = integrate.quad(integrand, low, high, limit=400, points=list(means))
+    return mixture_entropy - float(np.mean(0.5 * np.log(2 * math.pi * math.e * variances)))
+
+
+@pytest.mark.parametrize(
+    ("means", "variances"),
+    [
+        ([0.0, 0.5, -0.3], [1.0, 0.4, 2.0]),
+        ([0.0, 0.0, 0.0, 0.0], [0.05, 0.5, 1.0, 3.0]),  # equal means, different variances
+        ([0.0, 4.0], [0.1, 0.1]),  # far apart
+        ([0.2, 0.1, 0.0, -0.1, -0.2], [0.3, 0.3, 0.3, 0.3, 0.3]),
+    ],
+)
+def test_pairwise_estimates_bracket_the_mutual_information(means, variances):
+    # Kolchinsky and Tracey (2017): the Bhattacharyya estimate is a lower bound, the KL estimate an upper bound.
+    means, variances = np.array(means), np.array(variances)
+    exact = _mixture_member_information(means, variances)
+    args = th.tensor(means).view(-1, 1, 1), th.tensor(variances).view(-1, 1, 1)
+    lower = pairwise_distance_information(*args, "bhattacharyya").item()
+    upper = pairwise_distance_information(*args, "kl").item()
+    assert lower - 1e-9 <= exact <= upper + 1e-9
+    assert 0.0 <= lower and upper <= math.log(len(means)) + 1e-12
+
+
+def test_pairwise_kl_closed_form_for_two_members():
+    # M = 2: I = -1/2 [log((1 + e^-KL12) / 2) + log((1 + e^-KL21) / 2)] with the 1-d Gaussian KL.
+    m1, v1, m2, v2 = 0.3, 0.5, -0.4, 1.7
+    kl12 = 0.5 * (math.log(v2 / v1) + (v1 + (m1 - m2) ** 2) / v2 - 1)
+    kl21 = 0.5 * (math.log(v1 / v2) + (v2 + (m1 - m2) ** 2) / v1 - 1)
+    expected = -0.5 * (math.log((1 + math.exp(-kl12)) / 2) + math.log((1 + math.exp(-kl21)) / 2))
+    means = th.tensor([[[m1]], [[m2]]], dtype=th.float64)
+    got = pairwise_distance_information(means, th.tensor([[[v1]], [[v2]]], dtype=th.float64), "kl")
+    assert got.item() == pytest.approx(expected, rel=1e-12)
+
+
+def test_pairwise_information_never_negative_where_jensen_renyi_is():
+    # Members that agree on the mean and differ in the variance: the order-2 divergence goes below zero (the
+    # order-2 Renyi entropy is not concave), the mutual information and both of its pairwise estimates do not.
+    means = th.zeros(10, 1, 2, dtype=th.float64)
+    variances = th.logspace(-3, 1, 10, dtype=th.float64).view(10, 1, 1).expand(10, 1, 2)
+    assert jensen_renyi_divergence(means, variances).item() < 0
+    for measure in ("pairwise_kl", "pairwise_bhattacharyya"):
+        value = mixture_information(means, variances, measure)
+        assert 0 < value.item() <= math.log(10)
+    generator = th.Generator().manual_seed(3)
+    random_means = th.randn(10, 64, 3, generator=generator, dtype=th.float64)
+    random_variances = 10.0 ** (3 * th.rand(10, 64, 3, generator=generator, dtype=th.float64) - 2)
+    for distance in ("kl", "bhattacharyya"):
+        value = pairwise_distance_information(random_means, random_variances, distance)
+        assert value.shape == (64,) and bool((value >= 0).all()) and bool((value <= math.log(10) + 1e-12).all())
+
+
+def test_pairwise_information_zero_for_identical_members_log_m_far_apart():
+    var = th.tensor([[0.1, 0.2], [1.0, 3.0]])
+    mean = th.tensor([[0.5, -1.0], [2.0, 0.0]])
+    for measure in ("pairwise_kl", "pairwise_bhattacharyya"):
+        identical = mixture_information(mean.expand(6, 2, 2), var.expand(6, 2, 2), measure)
+        th.testing.assert_close(identical, th.zeros(2), atol=1e-6, rtol=0)
+        far = mixture_information(mean + 1e3 * th.arange(6.0).view(6, 1, 1), var.expand(6, 2, 2), measure)
+        th.testing.assert_close(far, th.full((2,), math.log(6)), atol=1e-5, rtol=0)
+
+
+def test_mixture_information_rejects_unknown_measures():
+    with pytest.raises(ValueError, match="measure must be one of"):
+        mixture_information(th.zeros(2, 1, 1), th.ones(2, 1, 1), "renyi")
+    with pytest.raises(ValueError, match="distance must be"):
+        pairwise_distance_information(th.zeros(2, 1, 1), th.ones(2, 1, 1), "hellinger")

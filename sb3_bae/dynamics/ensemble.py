@@ -8,7 +8,7 @@ from gymnasium import spaces
 from torch import nn
 
 from sb3_bae.dynamics.base import DynamicsModel
-from sb3_bae.exploration.information_gain import jensen_renyi_divergence
+from sb3_bae.exploration.information_gain import MIXTURE_INFORMATION_MEASURES, mixture_information
 
 __all__ = ["EnsembleDynamics"]
 
@@ -22,7 +22,9 @@ class EnsembleDynamics(DynamicsModel):
     bootstrapped) minibatches. The log-variance is squashed between a learned soft minimum and maximum, as in
     PETS (Chua et al., 2018) and MAX (Shyam et al., 2019), so that it can neither collapse on the data nor
     explode off it. The posterior predictive is the uniform mixture of the members; its information gain is
-    the order-2 Jensen-Renyi divergence between them (paper section 5, BAE DeepEns).
+    the order-2 Jensen-Renyi divergence between them (paper section 5, BAE DeepEns) or, with
+    ``information_measure="pairwise_kl"``, the pairwise-distance estimate of the mutual information between
+    ``s'`` and the member, which unlike the divergence is never negative (``pairwise_distance_information``).
 
     :param observation_space: flat Box observation space
     :param action_space: Discrete or Box action space
@@ -37,6 +39,9 @@ class EnsembleDynamics(DynamicsModel):
     :param max_log_var: initial soft upper bound on the log-variance (normalised units)
     :param log_var_bound_coef: weight of the penalty that keeps the learned bounds tight
     :param activation: hidden activation (module class); SiLU (swish) as in PETS and MAX
+    :param information_measure: how the members' disagreement becomes an information gain, one of
+        ``MIXTURE_INFORMATION_MEASURES``: ``"jensen_renyi"`` (MAX, the paper), ``"pairwise_kl"`` or
+        ``"pairwise_bhattacharyya"`` (``sb3_bae.exploration.information_gain.mixture_information``)
     """
 
     def __init__(
@@ -54,6 +59,7 @@ class EnsembleDynamics(DynamicsModel):
         max_log_var: float = 0.5,
         log_var_bound_coef: float = 0.01,
         activation: type[nn.Module] = nn.SiLU,
+        information_measure: str = "jensen_renyi",
     ) -> None:
         super().__init__(observation_space, action_space, learning_rate=learning_rate)
         if n_members < 1:
@@ -64,7 +70,12 @@ class EnsembleDynamics(DynamicsModel):
             raise ValueError(f"weight_decay must be non-negative, got {weight_decay}")
         if not min_log_var < max_log_var:
             raise ValueError(f"min_log_var ({min_log_var}) must be below max_log_var ({max_log_var})")
+        if information_measure not in MIXTURE_INFORMATION_MEASURES:
+            raise ValueError(
+                f"information_measure must be one of {MIXTURE_INFORMATION_MEASURES}, got {information_measure!r}"
+            )
         self.n_members = n_members
+        self.information_measure = information_measure
         self.hidden_sizes = tuple(hidden_sizes)
         self.batch_size = batch_size
         self.weight_decay = weight_decay
@@ -159,7 +170,8 @@ class EnsembleDynamics(DynamicsModel):
     @th.no_grad()
     def information_gain(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
         """
-        Order-2 Jensen-Renyi divergence between the members' predictions, ``(batch,)`` (MAX; paper section 5).
+        The members' disagreement as ``information_measure``, ``(batch,)``: by default the order-2
+        Jensen-Renyi divergence (MAX; paper section 5).
 
         Both the means and the variances are in the environment's units (mixing normalised and unnormalised
         moments is one of the reference code's defects).
@@ -167,7 +179,7 @@ class EnsembleDynamics(DynamicsModel):
         :param obs: ``(batch, obs_dim)``
         :param actions: actions as in ``predict``
         """
-        return jensen_renyi_divergence(*self.predict_members(obs, actions))
+        return mixture_information(*self.predict_members(obs, actions), self.information_measure)
 
     @th.no_grad()
     def step(
@@ -175,7 +187,7 @@ class EnsembleDynamics(DynamicsModel):
     ) -> tuple[th.Tensor, th.Tensor]:
         """
         One imagined step from a single forward pass: a draw from the mixture (a uniformly chosen member per
-        row, then its Gaussian) and the Jensen-Renyi divergence of ``(s, a)``.
+        row, then its Gaussian) and the information gain of ``(s, a)`` (``information_measure``).
 
         :param obs: ``(batch, obs_dim)``
         :param actions: actions as in ``predict``
@@ -191,4 +203,4 @@ class EnsembleDynamics(DynamicsModel):
         next_obs = means[member, rows]
         if aleatoric:
             next_obs = next_obs + variances[member, rows].sqrt() * noise
-        return next_obs, jensen_renyi_divergence(means, variances)
+        return next_obs, mixture_information(means, variances, self.information_measure)

@@ -7,7 +7,17 @@ import math
 
 import torch as th
 
-__all__ = ["gaussian_information_gain", "gaussian_kl_divergence", "jensen_renyi_divergence"]
+__all__ = [
+    "MIXTURE_INFORMATION_MEASURES",
+    "gaussian_information_gain",
+    "gaussian_kl_divergence",
+    "jensen_renyi_divergence",
+    "mixture_information",
+    "pairwise_distance_information",
+]
+
+#: The information measures of a Gaussian mixture's members that ``mixture_information`` computes.
+MIXTURE_INFORMATION_MEASURES = ("jensen_renyi", "pairwise_kl", "pairwise_bhattacharyya")
 
 
 def gaussian_information_gain(epistemic_var: th.Tensor, aleatoric_var: th.Tensor) -> th.Tensor:
@@ -50,6 +60,62 @@ def jensen_renyi_divergence(means: th.Tensor, variances: th.Tensor) -> th.Tensor
     mixture_entropy = -log_mixture_power
     member_entropy = 0.5 * dim * math.log(4 * math.pi) + 0.5 * th.log(var).sum(dim=-1)
     return (mixture_entropy - member_entropy.mean(dim=0)).to(out_dtype)
+
+
+def pairwise_distance_information(means: th.Tensor, variances: th.Tensor, distance: str = "kl") -> th.Tensor:
+    """
+    Mutual information between a draw from a uniform Gaussian mixture and the index of its member, estimated
+    from pairwise distances between the members (Kolchinsky and Tracey, 2017).
+
+    ``I = -1/M sum_i log(1/M sum_j exp(-D(N_i, N_j)))``. With the Kullback-Leibler divergence as ``D`` the
+    estimate is an upper bound on the true mutual information, with the Bhattacharyya distance a lower bound;
+    both lie in ``[0, log M]``, vanish for identical members and reach ``log M`` for members far apart. For an
+    ensemble this is the expected information gain about the model (which member is right) from observing
+    ``s'``, the quantity that the order-2 Jensen-Renyi divergence stands in for. Unlike that divergence it is
+    never negative: the Renyi entropy of order 2 is not concave, so the divergence drops below zero where the
+    members agree on the mean and differ in their variances. Computed in float64.
+
+    :param means: member means, shape ``(n_members, ..., obs_dim)``
+    :param variances: member variances (diagonal covariances), same shape
+    :param distance: ``"kl"`` (upper bound) or ``"bhattacharyya"`` (lower bound)
+    :return: estimate per transition, shape ``(...)``
+    """
+    out_dtype = means.dtype
+    mu = means.double()
+    var = variances.double().clamp_min(1e-30)
+    n_members = mu.shape[0]
+    # Index [i, j] pairs member i (dim 0) with member j (dim 1): shape (M, M, ..., D), reduced over D.
+    var_i, var_j = var.unsqueeze(1), var.unsqueeze(0)
+    squared_diff = (mu.unsqueeze(1) - mu.unsqueeze(0)).pow(2)
+    if distance == "kl":
+        pair_distance = 0.5 * (th.log(var_j / var_i) + (var_i + squared_diff) / var_j - 1.0).sum(dim=-1)
+    elif distance == "bhattacharyya":
+        mean_var = 0.5 * (var_i + var_j)
+        log_ratio = th.log(mean_var) - 0.5 * (th.log(var_i) + th.log(var_j))
+        pair_distance = (0.125 * squared_diff / mean_var + 0.5 * log_ratio).sum(dim=-1)
+    else:
+        raise ValueError(f"distance must be 'kl' or 'bhattacharyya', got {distance!r}")
+    log_mean_affinity = th.logsumexp(-pair_distance, dim=1) - math.log(n_members)
+    return (-log_mean_affinity.mean(dim=0)).to(out_dtype)
+
+
+def mixture_information(means: th.Tensor, variances: th.Tensor, measure: str = "jensen_renyi") -> th.Tensor:
+    """
+    The information measure ``measure`` (one of ``MIXTURE_INFORMATION_MEASURES``) of Gaussian mixture members.
+
+    :param means: member means, shape ``(n_members, ..., obs_dim)``
+    :param variances: member variances, same shape
+    :param measure: ``"jensen_renyi"`` (MAX, the paper), ``"pairwise_kl"`` or ``"pairwise_bhattacharyya"``
+        (``pairwise_distance_information``)
+    :return: value per transition, shape ``(...)``
+    """
+    if measure == "jensen_renyi":
+        return jensen_renyi_divergence(means, variances)
+    if measure == "pairwise_kl":
+        return pairwise_distance_information(means, variances, "kl")
+    if measure == "pairwise_bhattacharyya":
+        return pairwise_distance_information(means, variances, "bhattacharyya")
+    raise ValueError(f"measure must be one of {MIXTURE_INFORMATION_MEASURES}, got {measure!r}")
 
 
 def gaussian_kl_divergence(mean_q: th.Tensor, var_q: th.Tensor, mean_p: th.Tensor, var_p: th.Tensor) -> th.Tensor:
