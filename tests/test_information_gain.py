@@ -185,7 +185,7 @@ def test_pairwise_estimates_bracket_the_mutual_information(means, variances):
     lower = pairwise_distance_information(*args, "bhattacharyya").item()
     upper = pairwise_distance_information(*args, "kl").item()
     assert lower - 1e-9 <= exact <= upper + 1e-9
-    assert 0.0 <= lower and upper <= math.log(len(means)) + 1e-12
+    assert lower >= 0.0 and upper <= math.log(len(means)) + 1e-12
 
 
 def test_pairwise_kl_closed_form_for_two_members():

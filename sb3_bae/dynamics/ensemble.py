@@ -71,9 +71,7 @@ class EnsembleDynamics(DynamicsModel):
         if not min_log_var < max_log_var:
             raise ValueError(f"min_log_var ({min_log_var}) must be below max_log_var ({max_log_var})")
         if information_measure not in MIXTURE_INFORMATION_MEASURES:
-            raise ValueError(
-                f"information_measure must be one of {MIXTURE_INFORMATION_MEASURES}, got {information_measure!r}"
-            )
+            raise ValueError(f"information_measure must be one of {MIXTURE_INFORMATION_MEASURES}, got {information_measure!r}")
         self.n_members = n_members
         self.information_measure = information_measure
         self.hidden_sizes = tuple(hidden_sizes)
