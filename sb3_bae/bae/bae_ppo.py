@@ -62,7 +62,7 @@ class BAEPPO(PPO):
     :param clip_range: Clipping parameter, it can be a function of the current progress remaining (from 1 to 0)
     :param clip_range_vf: Clipping parameter for the value function
     :param normalize_advantage: Whether to normalize or not the advantage
-    :param ent_coef: Entropy coefficient of the real-rollout update (the imagined update always uses 0)
+    :param ent_coef: Entropy coefficient of the real-rollout update (the imagined update uses ``planning_ent_coef``)
     :param vf_coef: Value function coefficient for the loss calculation
     :param max_grad_norm: The maximum value for the gradient clipping
     :param use_sde: Whether to use generalized State Dependent Exploration (gSDE)
@@ -92,6 +92,9 @@ class BAEPPO(PPO):
     :param termination_fn: optional ``termination_fn(obs, action, next_obs) -> (batch,) bool`` for imagination
     :param planning_epochs: PPO epochs on each imagined batch
     :param planning_batch_size: minibatch size of the imagined update (default: a quarter of the batch)
+    :param planning_ent_coef: entropy coefficient of the imagined update; 0 (the paper's fully exploitative PPO,
+        appendix C.2.1) lets the policy become deterministic, after which imagination only follows its one
+        action; a small value keeps the other actions in imagination's reach
     :param real_update: also run SB3's own PPO update (``train/*`` logs) on each real rollout of ``n_steps``
         steps, with the env's rewards: for tasks whose reward the agent should also learn to collect, on top of
         the planned exploration. Off in the paper
@@ -148,6 +151,7 @@ class BAEPPO(PPO):
         termination_fn: TerminationFn | None = None,
         planning_epochs: int = 10,
         planning_batch_size: int | None = None,
+        planning_ent_coef: float = 0.0,
         real_update: bool = False,
         imagined_obs_margin: float = 0.5,
         imagined_reward_bound: float = 1e3,
@@ -193,6 +197,7 @@ class BAEPPO(PPO):
             learning_starts=learning_starts,
             model_train_steps=model_train_steps,
             planning_batch_size=planning_batch_size,
+            planning_ent_coef=planning_ent_coef,
             eig_coef=eig_coef,
             extrinsic_coef=extrinsic_coef,
             imagined_obs_margin=imagined_obs_margin,
@@ -221,6 +226,7 @@ class BAEPPO(PPO):
         self.termination_fn = termination_fn
         self.planning_epochs = int(planning_epochs)
         self.planning_batch_size = planning_batch_size
+        self.planning_ent_coef = float(planning_ent_coef)
         self.real_update = real_update
         self.imagined_obs_margin = float(imagined_obs_margin)
         self.imagined_reward_bound = float(imagined_reward_bound)
@@ -359,9 +365,10 @@ class BAEPPO(PPO):
 
     def _planning_update(self, buffer: RolloutBuffer) -> None:
         """
-        PPO's clipped update on the imagined batch, with no entropy bonus (appendix C.2.1). Same losses, clip
-        ranges, value coefficient, gradient clipping, ``target_kl`` and optimiser as SB3's ``PPO.train``; its
-        own epochs and minibatch size, and its own logs (``bae/*``), so planning and real updates stay apart.
+        PPO's clipped update on the imagined batch, by default with no entropy bonus (appendix C.2.1;
+        ``planning_ent_coef``). Same losses, clip ranges, value coefficient, gradient clipping, ``target_kl`` and
+        optimiser as SB3's ``PPO.train``; its own epochs and minibatch size, and its own logs (``bae/*``), so
+        planning and real updates stay apart.
         """
         policy = self.policy
         policy.set_training_mode(True)
@@ -381,11 +388,15 @@ class BAEPPO(PPO):
             for array in (buffer.values, buffer.log_probs, buffer.advantages, buffer.returns)
         )
         batch_size = min(self.planning_batch_size or max(2, n // 4), n)
-        policy_losses, value_losses, clip_fractions, approx_kls = [], [], [], []
+        policy_losses, value_losses, clip_fractions, approx_kls, entropies = [], [], [], [], []
         for _ in range(self.planning_epochs):
             stop = False
             for index in th.randperm(n, device=self.device).split(batch_size):
-                log_prob, values = log_prob_and_values(policy, obs[index], actions[index])
+                if self.planning_ent_coef > 0:
+                    values, log_prob, entropy = policy.evaluate_actions(obs[index], actions[index])
+                    values = values.flatten()
+                else:
+                    log_prob, values = log_prob_and_values(policy, obs[index], actions[index])
                 advantage = advantages[index]
                 if self.normalize_advantage and len(index) > 1:
                     advantage = (advantage - advantage.mean()) / (advantage.std() + 1e-8)
@@ -405,8 +416,14 @@ class BAEPPO(PPO):
                 if self.target_kl is not None and float(approx_kl) > 1.5 * self.target_kl:
                     stop = True
                     break
+                loss = policy_loss + self.vf_coef * value_loss
+                if self.planning_ent_coef > 0:
+                    # evaluate_actions gives no entropy for distributions without a closed form: use -log pi.
+                    entropy_term = th.mean(entropy) if entropy is not None else -th.mean(log_prob)
+                    loss = loss - self.planning_ent_coef * entropy_term
+                    entropies.append(entropy_term.detach())
                 policy.optimizer.zero_grad()
-                (policy_loss + self.vf_coef * value_loss).backward()
+                loss.backward()
                 th.nn.utils.clip_grad_norm_(policy.parameters(), self.max_grad_norm)
                 policy.optimizer.step()
             self.n_planning_updates += 1
@@ -418,6 +435,8 @@ class BAEPPO(PPO):
         self.logger.record_mean("bae/value_loss", float(th.stack(value_losses).mean()))
         self.logger.record_mean("bae/approx_kl", float(th.stack(approx_kls).mean()))
         self.logger.record_mean("bae/clip_fraction", float(th.stack(clip_fractions).mean()))
+        if entropies:
+            self.logger.record_mean("bae/entropy", float(th.stack(entropies).mean()))
         self.logger.record("bae/learning_rate", learning_rate)
         self.logger.record("bae/n_planning_updates", self.n_planning_updates, exclude="tensorboard")
         if not all(bool(th.isfinite(p).all()) for p in policy.parameters()):
@@ -641,11 +660,13 @@ def _check_arguments(**arguments: Any) -> None:
     batch = arguments["planning_batch_size"]
     if batch is not None and (not _is_whole(batch) or batch < 2):
         raise ValueError(f"planning_batch_size must be a whole number >= 2 or None, got {batch!r}")
-    for name in ("eig_coef", "extrinsic_coef", "imagined_obs_margin", "imagined_reward_bound"):
+    for name in ("eig_coef", "extrinsic_coef", "imagined_obs_margin", "imagined_reward_bound", "planning_ent_coef"):
         value = arguments[name]
         if not isinstance(value, (int, float, np.number)) or not math.isfinite(float(value)):
             raise ValueError(f"{name} must be a finite number, got {value!r}")
     if arguments["imagined_obs_margin"] < 0:
         raise ValueError(f"imagined_obs_margin must be >= 0, got {arguments['imagined_obs_margin']}")
+    if arguments["planning_ent_coef"] < 0:
+        raise ValueError(f"planning_ent_coef must be >= 0, got {arguments['planning_ent_coef']}")
     if arguments["imagined_reward_bound"] <= 0:
         raise ValueError(f"imagined_reward_bound must be > 0, got {arguments['imagined_reward_bound']}")
