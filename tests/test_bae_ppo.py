@@ -477,6 +477,8 @@ def test_no_warm_up_warning_when_continuing_past_the_warm_up():
         ({"extrinsic_coef": float("inf")}, "extrinsic_coef"),
         ({"imagined_reward_bound": 0}, "imagined_reward_bound"),
         ({"planning_batch_size": 1}, "planning_batch_size"),
+        ({"planning_ent_coef": -0.1}, "planning_ent_coef"),
+        ({"planning_ent_coef": float("nan")}, "planning_ent_coef"),
         ({"model_train_steps": -1}, "model_train_steps"),
         ({"planning_epochs": 0}, "planning_epochs"),
         ({"imagined_sampling": "mean"}, "imagined_sampling"),
@@ -514,3 +516,18 @@ def test_lean_policy_calls_match_sb3():
             assert abs(float(draws.mean() - mean)) < 4 * float(std) / np.sqrt(4000)
             box = th.tensor([[-5.0], [5.0]])
             th.testing.assert_close(to_env_actions(policy, box), th.tensor([[-2.0], [2.0]]))  # Pendulum: [-2, 2]
+
+
+@pytest.mark.parametrize("env_id", ["sb3_bae/Unichain-v0", "Pendulum-v1"])
+def test_planning_entropy_bonus_keeps_the_planning_policy_stochastic(env_id):
+    # Planning on the same model and seed with and without the bonus: with it the policy stays more random.
+    entropies = {}
+    for coef in (0.0, 1.0):
+        env = gym.make(env_id)
+        dynamics = ScriptedDynamics(env.observation_space, env.action_space, value=0.5)
+        settings = {**TINY, "planning_epochs": 20, "horizon": 8}
+        model = BAEPPO("MlpPolicy", env, dynamics=dynamics, planning_ent_coef=coef, seed=0, **settings)
+        model.learn(12)
+        obs = th.as_tensor(np.stack([env.observation_space.sample() for _ in range(32)]))
+        entropies[coef] = float(model.policy.get_distribution(obs).entropy().mean())
+    assert entropies[1.0] > entropies[0.0]

@@ -232,3 +232,32 @@ def test_invalid_arguments_raise():
     with pytest.raises(ValueError):
         EnsembleDynamics(OBS_1D, ACT_1D, min_log_var=1.0, max_log_var=0.0)
     assert isinstance(EnsembleDynamics(OBS_1D, ACT_1D, activation=nn.Tanh).activation, nn.Tanh)
+
+
+def test_trajectory_sampling_keeps_each_rows_member_for_a_frozen_block():
+    model, _ = _fitted_gap_model(n_steps=50)
+    model.member_sampling = "trajectory"
+    obs, actions = _at(th.linspace(-4.0, 4.0, 64))  # off the data too, where the members disagree
+    generator = th.Generator().manual_seed(0)
+    with model.frozen():
+        first, _ = model.step(obs, actions, generator, aleatoric=False)
+        second, _ = model.step(obs, actions, generator, aleatoric=False)
+    th.testing.assert_close(first, second)  # the same member per row, whose mean it returns
+    means, _ = model.predict_members(obs, actions)
+    assert bool(((means - first.unsqueeze(0)).abs().amax(-1) < 1e-6).any(0).all())
+    with model.frozen():
+        third, _ = model.step(obs, actions, generator, aleatoric=False)
+    assert not th.allclose(first, third)  # a new block draws new members
+    model.member_sampling = "step"
+    with model.frozen():
+        fourth, _ = model.step(obs, actions, generator, aleatoric=False)
+        fifth, _ = model.step(obs, actions, generator, aleatoric=False)
+    assert not th.allclose(fourth, fifth)
+
+
+def test_bad_member_sampling_and_measure_are_named():
+    space = spaces.Box(-1.0, 1.0, (1,))
+    with pytest.raises(ValueError, match="member_sampling"):
+        EnsembleDynamics(space, spaces.Discrete(2), member_sampling="episode")
+    with pytest.raises(ValueError, match="information_measure"):
+        EnsembleDynamics(space, spaces.Discrete(2), information_measure="renyi")

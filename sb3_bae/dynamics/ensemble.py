@@ -2,6 +2,8 @@
 
 import itertools
 import math
+from collections.abc import Iterator
+from contextlib import AbstractContextManager, contextmanager
 
 import torch as th
 from gymnasium import spaces
@@ -42,6 +44,9 @@ class EnsembleDynamics(DynamicsModel):
     :param information_measure: how the members' disagreement becomes an information gain, one of
         ``MIXTURE_INFORMATION_MEASURES``: ``"jensen_renyi"`` (MAX, the paper), ``"pairwise_kl"`` or
         ``"pairwise_bhattacharyya"`` (``sb3_bae.exploration.information_gain.mixture_information``)
+    :param member_sampling: which member draws an imagined next state: ``"step"``, a uniformly chosen member at
+        every step (the mixture, step by step); ``"trajectory"``, one member per imagined trajectory (row) for a
+        whole ``frozen()`` block, as PETS' TS-inf, so that each trajectory follows one consistent model
     """
 
     def __init__(
@@ -60,6 +65,7 @@ class EnsembleDynamics(DynamicsModel):
         log_var_bound_coef: float = 0.01,
         activation: type[nn.Module] = nn.SiLU,
         information_measure: str = "jensen_renyi",
+        member_sampling: str = "step",
     ) -> None:
         super().__init__(observation_space, action_space, learning_rate=learning_rate)
         if n_members < 1:
@@ -72,8 +78,13 @@ class EnsembleDynamics(DynamicsModel):
             raise ValueError(f"min_log_var ({min_log_var}) must be below max_log_var ({max_log_var})")
         if information_measure not in MIXTURE_INFORMATION_MEASURES:
             raise ValueError(f"information_measure must be one of {MIXTURE_INFORMATION_MEASURES}, got {information_measure!r}")
+        if member_sampling not in ("step", "trajectory"):
+            raise ValueError(f"member_sampling must be 'step' or 'trajectory', got {member_sampling!r}")
         self.n_members = n_members
         self.information_measure = information_measure
+        self.member_sampling = member_sampling
+        # The member of each imagined trajectory, drawn at the first step of a frozen block (trajectory sampling).
+        self._trajectory_members: th.Tensor | None = None
         self.hidden_sizes = tuple(hidden_sizes)
         self.batch_size = batch_size
         self.weight_decay = weight_decay
@@ -179,13 +190,32 @@ class EnsembleDynamics(DynamicsModel):
         """
         return mixture_information(*self.predict_members(obs, actions), self.information_measure)
 
+    @contextmanager
+    def _trajectory_members_block(self) -> Iterator[None]:
+        try:
+            yield
+        finally:
+            self._trajectory_members = None
+
+    def _frozen_contexts(self) -> list[AbstractContextManager]:
+        return [self._trajectory_members_block()]
+
+    def _members_for(self, batch: int, generator: th.Generator | None) -> th.Tensor:
+        """The member that draws each row's next state (see ``member_sampling``)."""
+        if self.member_sampling == "step" or self._frozen_units is None:
+            return th.randint(self.n_members, (batch,), generator=generator, device=self.device)
+        if self._trajectory_members is None or self._trajectory_members.shape[0] != batch:
+            self._trajectory_members = th.randint(self.n_members, (batch,), generator=generator, device=self.device)
+        return self._trajectory_members
+
     @th.no_grad()
     def step(
         self, obs: th.Tensor, actions: th.Tensor, generator: th.Generator | None = None, aleatoric: bool = True
     ) -> tuple[th.Tensor, th.Tensor]:
         """
-        One imagined step from a single forward pass: a draw from the mixture (a uniformly chosen member per
-        row, then its Gaussian) and the information gain of ``(s, a)`` (``information_measure``).
+        One imagined step from a single forward pass: a draw from the mixture (a member per row, chosen as
+        ``member_sampling`` says, then its Gaussian) and the information gain of ``(s, a)``
+        (``information_measure``).
 
         :param obs: ``(batch, obs_dim)``
         :param actions: actions as in ``predict``
@@ -195,7 +225,7 @@ class EnsembleDynamics(DynamicsModel):
         """
         means, variances = self.predict_members(obs, actions)
         batch = means.shape[1]
-        member = th.randint(self.n_members, (batch,), generator=generator, device=self.device)
+        member = self._members_for(batch, generator)
         rows = th.arange(batch, device=self.device)
         noise = th.randn(means.shape[1:], generator=generator, dtype=self.dtype, device=self.device)
         next_obs = means[member, rows]
