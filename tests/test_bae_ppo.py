@@ -531,3 +531,32 @@ def test_planning_entropy_bonus_keeps_the_planning_policy_stochastic(env_id):
         obs = th.as_tensor(np.stack([env.observation_space.sample() for _ in range(32)]))
         entropies[coef] = float(model.policy.get_distribution(obs).entropy().mean())
     assert entropies[1.0] > entropies[0.0]
+
+
+class ModeCheck(BaseCallback):
+    """Compares every real action after the warm-up with the policy's mode at the same observation."""
+
+    def __init__(self, learning_starts: int) -> None:
+        super().__init__()
+        self.learning_starts = learning_starts
+        self.matches: list[bool] = []
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps > self.learning_starts:
+            obs, actions = self.locals["obs_tensor"], self.locals["actions_t"]
+            with th.no_grad():
+                mode, _, _ = self.model.policy(obs, deterministic=True)
+            self.matches.append(bool(th.equal(mode, actions)))
+        return True
+
+
+@pytest.mark.parametrize("deterministic", [False, True])
+def test_deterministic_real_actions_take_the_policys_mode(deterministic):
+    env = gym.make("Pendulum-v1")
+    dynamics = ScriptedDynamics(env.observation_space, env.action_space, value=0.5)
+    model = BAEPPO("MlpPolicy", env, dynamics=dynamics, deterministic_real_actions=deterministic, seed=0, **TINY)
+    check = ModeCheck(TINY["learning_starts"])
+    model.learn(12, callback=check)
+    assert len(check.matches) == 12 - TINY["learning_starts"]
+    # Pendulum's actions are continuous: a sample never equals the mode.
+    assert all(check.matches) if deterministic else not any(check.matches)

@@ -95,6 +95,9 @@ class BAEPPO(PPO):
     :param planning_ent_coef: entropy coefficient of the imagined update; 0 (the paper's fully exploitative PPO,
         appendix C.2.1) lets the policy become deterministic, after which imagination only follows its one
         action; a small value keeps the other actions in imagination's reach
+    :param deterministic_real_actions: after the warm-up, take the policy's mode on the real env instead of a
+        sample (Algorithm 1 samples); with ``planning_ent_coef`` the imagined policy stays random while the
+        real agent follows its plan
     :param real_update: also run SB3's own PPO update (``train/*`` logs) on each real rollout of ``n_steps``
         steps, with the env's rewards: for tasks whose reward the agent should also learn to collect, on top of
         the planned exploration. Off in the paper
@@ -152,6 +155,7 @@ class BAEPPO(PPO):
         planning_epochs: int = 10,
         planning_batch_size: int | None = None,
         planning_ent_coef: float = 0.0,
+        deterministic_real_actions: bool = False,
         real_update: bool = False,
         imagined_obs_margin: float = 0.5,
         imagined_reward_bound: float = 1e3,
@@ -227,6 +231,7 @@ class BAEPPO(PPO):
         self.planning_epochs = int(planning_epochs)
         self.planning_batch_size = planning_batch_size
         self.planning_ent_coef = float(planning_ent_coef)
+        self.deterministic_real_actions = bool(deterministic_real_actions)
         self.real_update = real_update
         self.imagined_obs_margin = float(imagined_obs_margin)
         self.imagined_reward_bound = float(imagined_reward_bound)
@@ -481,7 +486,7 @@ class BAEPPO(PPO):
 
     def _real_actions(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """``(actions, values, log_probs)`` of the next real step: the policy's, or uniform during the warm-up."""
-        actions, values, log_probs = self.policy(obs)
+        actions, values, log_probs = self.policy(obs, deterministic=self.deterministic_real_actions)
         if self._warming_up():
             random_actions = np.array([self.action_space.sample() for _ in range(self.n_envs)])
             if isinstance(self.action_space, spaces.Box) and self.policy.squash_output:
