@@ -560,3 +560,23 @@ def test_deterministic_real_actions_take_the_policys_mode(deterministic):
     assert len(check.matches) == 12 - TINY["learning_starts"]
     # Pendulum's actions are continuous: a sample never equals the mode.
     assert all(check.matches) if deterministic else not any(check.matches)
+
+
+def test_imagined_starts_from_visited_states():
+    env = gym.make("Pendulum-v1")
+    dynamics = ScriptedDynamics(env.observation_space, env.action_space)
+    settings = {**TINY, "n_imagined": 4}
+    model = BAEPPO("MlpPolicy", env, dynamics=dynamics, imagined_start_fraction=0.5, seed=0, **settings)
+    model.learn(12)
+    starts = th.as_tensor(model.imagined_buffer.observations[0])  # (n_imagined, obs_dim)
+    visited = model.transition_dataset.observations.float()
+    # The last plan ran before the last real step, from that step's state: the dataset's last row.
+    th.testing.assert_close(starts[:2], visited[-1].expand(2, -1))
+    for row in starts[2:]:
+        assert bool((visited[:-1] == row).all(-1).any())
+    assert not th.equal(starts[2], starts[0]) or not th.equal(starts[3], starts[0])
+
+
+def test_imagined_start_fraction_is_checked():
+    with pytest.raises(ValueError, match="imagined_start_fraction"):
+        BAEPPO("MlpPolicy", "sb3_bae/Unichain-v0", imagined_start_fraction=1.5)

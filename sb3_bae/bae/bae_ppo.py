@@ -95,6 +95,11 @@ class BAEPPO(PPO):
     :param planning_ent_coef: entropy coefficient of the imagined update; 0 (the paper's fully exploitative PPO,
         appendix C.2.1) lets the policy become deterministic, after which imagination only follows its one
         action; a small value keeps the other actions in imagination's reach
+    :param imagined_start_fraction: fraction of the ``n_imagined`` trajectories per env that start from real
+        states drawn uniformly from the dataset instead of the current state (0: all from the current state,
+        Algorithm 1). Planning from the current state alone teaches the policy and the critic only what lies
+        within the horizon of where the agent is; trajectories from states visited earlier let them learn the
+        way to a frontier that is further away
     :param deterministic_real_actions: after the warm-up, take the policy's mode on the real env instead of a
         sample (Algorithm 1 samples); with ``planning_ent_coef`` the imagined policy stays random while the
         real agent follows its plan
@@ -155,6 +160,7 @@ class BAEPPO(PPO):
         planning_epochs: int = 10,
         planning_batch_size: int | None = None,
         planning_ent_coef: float = 0.0,
+        imagined_start_fraction: float = 0.0,
         deterministic_real_actions: bool = False,
         real_update: bool = False,
         imagined_obs_margin: float = 0.5,
@@ -202,6 +208,7 @@ class BAEPPO(PPO):
             model_train_steps=model_train_steps,
             planning_batch_size=planning_batch_size,
             planning_ent_coef=planning_ent_coef,
+            imagined_start_fraction=imagined_start_fraction,
             eig_coef=eig_coef,
             extrinsic_coef=extrinsic_coef,
             imagined_obs_margin=imagined_obs_margin,
@@ -231,6 +238,7 @@ class BAEPPO(PPO):
         self.planning_epochs = int(planning_epochs)
         self.planning_batch_size = planning_batch_size
         self.planning_ent_coef = float(planning_ent_coef)
+        self.imagined_start_fraction = float(imagined_start_fraction)
         self.deterministic_real_actions = bool(deterministic_real_actions)
         self.real_update = real_update
         self.imagined_obs_margin = float(imagined_obs_margin)
@@ -346,10 +354,27 @@ class BAEPPO(PPO):
         coef = self.extrinsic_coef
         return lambda obs, action, next_obs: coef * reward_fn(obs, action, next_obs)  # type: ignore[operator]
 
+    def _imagined_start_states(self) -> th.Tensor:
+        """
+        ``(n_envs * n_imagined, obs_dim)``: each env's ``n_imagined`` rows start from its current state, the last
+        ``round(imagined_start_fraction * n_imagined)`` of them from real states drawn from the dataset instead.
+        """
+        start_obs = obs_as_tensor(self._last_obs, self.device).float().repeat_interleave(self.n_imagined, dim=0)  # type: ignore[arg-type]
+        n_from_data = round(self.imagined_start_fraction * self.n_imagined)
+        if n_from_data == 0:
+            return start_obs
+        assert self.transition_dataset is not None
+        visited = self.transition_dataset.observations
+        rows = th.arange(self.n_envs).repeat_interleave(n_from_data) * self.n_imagined
+        rows = rows + th.arange(self.n_imagined - n_from_data, self.n_imagined).repeat(self.n_envs)
+        drawn = th.randint(len(visited), (len(rows),))
+        start_obs[rows.to(self.device)] = visited[drawn].to(self.device, th.float32)
+        return start_obs
+
     def _imagine(self) -> tuple[RolloutBuffer, ImaginationStats]:
         horizon = self.current_horizon()
         buffer = self._imagined_buffer(horizon)
-        start_obs = obs_as_tensor(self._last_obs, self.device).float().repeat_interleave(self.n_imagined, dim=0)  # type: ignore[arg-type]
+        start_obs = self._imagined_start_states()
         low, high = self.imagined_obs_bounds()
         stats = imagine(
             self.policy,
@@ -671,6 +696,9 @@ def _check_arguments(**arguments: Any) -> None:
             raise ValueError(f"{name} must be a finite number, got {value!r}")
     if arguments["imagined_obs_margin"] < 0:
         raise ValueError(f"imagined_obs_margin must be >= 0, got {arguments['imagined_obs_margin']}")
+    fraction = arguments["imagined_start_fraction"]
+    if not isinstance(fraction, (int, float, np.number)) or not 0 <= float(fraction) <= 1:
+        raise ValueError(f"imagined_start_fraction must be a number in [0, 1], got {fraction!r}")
     if arguments["planning_ent_coef"] < 0:
         raise ValueError(f"planning_ent_coef must be >= 0, got {arguments['planning_ent_coef']}")
     if arguments["imagined_reward_bound"] <= 0:
