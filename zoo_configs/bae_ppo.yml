@@ -9,6 +9,7 @@ sb3_bae/Unichain-v0:
   planning_epochs: 5
   model_train_steps: 10
   gamma: 0.99
+  imagined_start_fraction: 0.5
   learning_starts: 10
   n_imagined: 10
   horizon: 200
@@ -24,6 +25,7 @@ sb3_bae/Unichain100-v0:
   planning_epochs: 5
   model_train_steps: 10
   gamma: 0.99
+  imagined_start_fraction: 0.5
   learning_starts: 10
   n_imagined: 10
   horizon: 200
@@ -39,6 +41,7 @@ sb3_bae/UnichainTV-v0:
   planning_epochs: 5
   model_train_steps: 10
   gamma: 0.99
+  imagined_start_fraction: 0.5
   learning_starts: 10
   n_imagined: 10
   horizon: 200
@@ -54,6 +57,7 @@ sb3_bae/MountainCarSparse-v0:
   planning_epochs: 5
   model_train_steps: 10
   gamma: 0.99
+  imagined_start_fraction: 0.5
   learning_starts: 50
   n_imagined: 10
   horizon: 100
@@ -69,6 +73,7 @@ sb3_bae/PointUMaze-v0:
   planning_epochs: 5
   model_train_steps: 10
   gamma: 0.99
+  imagined_start_fraction: 0.5
   learning_starts: 500
   n_imagined: 10
   horizon: 20
@@ -84,6 +89,7 @@ sb3_bae/PointUMaze-v1:
   planning_epochs: 5
   model_train_steps: 10
   gamma: 0.99
+  imagined_start_fraction: 0.5
   learning_starts: 500
   n_imagined: 10
   horizon: 20
@@ -99,6 +105,7 @@ sb3_bae/PointMediumMaze-v0:
   planning_epochs: 5
   model_train_steps: 10
   gamma: 0.99
+  imagined_start_fraction: 0.5
   learning_starts: 500
   n_imagined: 10
   horizon: 20
@@ -114,6 +121,7 @@ sb3_bae/PointOpenMediumMaze-v0:
   planning_epochs: 5
   model_train_steps: 10
   gamma: 0.99
+  imagined_start_fraction: 0.5
   learning_starts: 500
   n_imagined: 10
   horizon: 20

@@ -37,6 +37,12 @@ DEFAULT_SETTINGS: dict[str, Any] = {
     "planning_epochs": 5,
     "model_train_steps": 50,
     "gamma": 0.99,
+    # Half of the K imagined trajectories start from real states drawn from the dataset, the other half from the
+    # current state. From the current state alone the planner's policy collapsed onto one action once the
+    # information near the agent was spent, and never learned the way to a frontier beyond its reach (BAE GP
+    # 14/20 on Unichain100-v0, BAE DeepEns 13/20 on Unichain-v0); with the half from the data 20/20 on both
+    # (docs/results/chain_screens/README.md).
+    "imagined_start_fraction": 0.5,
 }
 
 # Settings of ours for one dynamics model, over DEFAULT_SETTINGS.
