@@ -9,7 +9,6 @@ sb3_bae/Unichain-v0:
   planning_epochs: 5
   model_train_steps: 20
   gamma: 0.99
-  imagined_start_fraction: 0.5
   learning_starts: 10
   n_imagined: 10
   horizon: 200
@@ -25,7 +24,6 @@ sb3_bae/Unichain100-v0:
   planning_epochs: 5
   model_train_steps: 20
   gamma: 0.99
-  imagined_start_fraction: 0.5
   learning_starts: 10
   n_imagined: 10
   horizon: 200
@@ -41,7 +39,6 @@ sb3_bae/UnichainTV-v0:
   planning_epochs: 5
   model_train_steps: 20
   gamma: 0.99
-  imagined_start_fraction: 0.5
   learning_starts: 10
   n_imagined: 10
   horizon: 200
@@ -57,7 +54,6 @@ sb3_bae/MountainCarSparse-v0:
   planning_epochs: 5
   model_train_steps: 20
   gamma: 0.99
-  imagined_start_fraction: 0.5
   learning_starts: 50
   n_imagined: 10
   horizon: 100
@@ -73,7 +69,6 @@ sb3_bae/PointUMaze-v0:
   planning_epochs: 5
   model_train_steps: 20
   gamma: 0.99
-  imagined_start_fraction: 0.5
   learning_starts: 500
   n_imagined: 10
   horizon: 20
@@ -89,7 +84,6 @@ sb3_bae/PointUMaze-v1:
   planning_epochs: 5
   model_train_steps: 20
   gamma: 0.99
-  imagined_start_fraction: 0.5
   learning_starts: 500
   n_imagined: 10
   horizon: 20
@@ -105,7 +99,6 @@ sb3_bae/PointMediumMaze-v0:
   planning_epochs: 5
   model_train_steps: 20
   gamma: 0.99
-  imagined_start_fraction: 0.5
   learning_starts: 500
   n_imagined: 10
   horizon: 20
@@ -121,7 +114,6 @@ sb3_bae/PointOpenMediumMaze-v0:
   planning_epochs: 5
   model_train_steps: 20
   gamma: 0.99
-  imagined_start_fraction: 0.5
   learning_starts: 500
   n_imagined: 10
   horizon: 20

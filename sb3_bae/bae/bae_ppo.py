@@ -99,8 +99,8 @@ class BAEPPO(PPO):
         states drawn uniformly from the dataset instead of the current state (0: all from the current state,
         Algorithm 1). Planning from the current state alone teaches the policy and the critic only what lies
         within the horizon of where the agent is; trajectories from states visited earlier let them learn the
-        way to a frontier that is further away (the experiments' settings use 0.5,
-        ``sb3_bae.experiments.settings.DEFAULT_SETTINGS``)
+        way to a frontier that is further away (the experiments use 0.5 for the SVGP and the ensemble,
+        ``sb3_bae.experiments.settings.DYNAMICS_SETTINGS``)
     :param deterministic_real_actions: after the warm-up, take the policy's mode on the real env instead of a
         sample (Algorithm 1 samples); with ``planning_ent_coef`` the imagined policy stays random while the
         real agent follows its plan

@@ -37,12 +37,6 @@ DEFAULT_SETTINGS: dict[str, Any] = {
     "planning_epochs": 5,
     "model_train_steps": 50,
     "gamma": 0.99,
-    # Half of the K imagined trajectories start from real states drawn from the dataset, the other half from the
-    # current state. From the current state alone the planner's policy collapsed onto one action once the
-    # information near the agent was spent, and never learned the way to a frontier beyond its reach (BAE GP
-    # 14/20 on Unichain100-v0, BAE DeepEns 13/20 on Unichain-v0); with the half from the data 20/20 on both
-    # (docs/results/chain_screens/README.md).
-    "imagined_start_fraction": 0.5,
 }
 
 # Settings of ours for one dynamics model, over DEFAULT_SETTINGS.
@@ -50,13 +44,20 @@ DYNAMICS_SETTINGS: dict[str, dict[str, Any]] = {
     # The SVGP sets q(v) in closed form at every step (``variational="closed_form"``), so its steps train the
     # kernel, inducing points and noise only; 10 per real step screened 6/6 Unichain-v0 seeds (median 77) and
     # 4/4 Unichain100-v0 seeds (median 144.5) before the 20-seed runs in docs/results.
-    "svgp": {"model_train_steps": 10},
+    # Half of the K imagined trajectories start from real states drawn from the dataset, the other half from the
+    # current state. From the current state alone the planner's policy collapsed onto one action once the
+    # information near the agent was spent, and never learned the way to a frontier beyond its reach: BAE GP
+    # 14/20 on Unichain100-v0 (20/20 with the half from the data), BAE DeepEns 13/20 on Unichain-v0 (19/20). The
+    # deep kernel keeps all its starts at the current state: with the half from the data it lost seeds on both
+    # chains and on Mountain Car (docs/results/chain_screens/README.md).
+    "svgp": {"model_train_steps": 10, "imagined_start_fraction": 0.5},
     # 20 model steps per real step solved 16/20 noisy-Unichain seeds against 15/20 with 10
     # (docs/results/deep_kernel_tuning.md). The imagination box keeps the default margin 0.5: the wider 1.0
     # chosen on the noisy Unichain left Mountain Car at 1/4 screened seeds (the imagined trajectories ran to
     # the box's far velocity edges, where the deep kernel's gain does not depend on position), 0.5 solved the
     # 3 failed seeds 0, 2, 3 (docs/results/mountain_car/README.md).
     "deep_kernel": {"model_train_steps": 20},
+    "ensemble": {"imagined_start_fraction": 0.5},
 }
 
 # PPO settings shared by the reactive baselines. The paper runs one episode per experiment (e.g. Unichain
