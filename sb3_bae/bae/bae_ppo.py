@@ -366,10 +366,9 @@ class BAEPPO(PPO):
             return start_obs
         assert self.transition_dataset is not None
         visited = self.transition_dataset.observations
-        rows = th.arange(self.n_envs).repeat_interleave(n_from_data) * self.n_imagined
-        rows = rows + th.arange(self.n_imagined - n_from_data, self.n_imagined).repeat(self.n_envs)
-        drawn = th.randint(len(visited), (len(rows),))
-        start_obs[rows.to(self.device)] = visited[drawn].to(self.device, th.float32)
+        drawn = visited[th.randint(len(visited), (self.n_envs * n_from_data,))].to(self.device, th.float32)
+        per_env = start_obs.view(self.n_envs, self.n_imagined, -1)  # a view: writing it writes start_obs
+        per_env[:, self.n_imagined - n_from_data :] = drawn.view(self.n_envs, n_from_data, -1)
         return start_obs
 
     def _imagine(self) -> tuple[RolloutBuffer, ImaginationStats]:
@@ -423,9 +422,12 @@ class BAEPPO(PPO):
         for _ in range(self.planning_epochs):
             stop = False
             for index in th.randperm(n, device=self.device).split(batch_size):
+                entropy_term = None
                 if self.planning_ent_coef > 0:
                     values, log_prob, entropy = policy.evaluate_actions(obs[index], actions[index])
                     values = values.flatten()
+                    # No closed-form entropy for some distributions (SB3 returns None): use -log pi instead.
+                    entropy_term = th.mean(entropy) if entropy is not None else -th.mean(log_prob)
                 else:
                     log_prob, values = log_prob_and_values(policy, obs[index], actions[index])
                 advantage = advantages[index]
@@ -448,9 +450,7 @@ class BAEPPO(PPO):
                     stop = True
                     break
                 loss = policy_loss + self.vf_coef * value_loss
-                if self.planning_ent_coef > 0:
-                    # evaluate_actions gives no entropy for distributions without a closed form: use -log pi.
-                    entropy_term = th.mean(entropy) if entropy is not None else -th.mean(log_prob)
+                if entropy_term is not None:
                     loss = loss - self.planning_ent_coef * entropy_term
                     entropies.append(entropy_term.detach())
                 policy.optimizer.zero_grad()

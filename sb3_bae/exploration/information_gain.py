@@ -88,7 +88,7 @@ def pairwise_distance_information(means: th.Tensor, variances: th.Tensor, distan
     var_i, var_j = var.unsqueeze(1), var.unsqueeze(0)
     squared_diff = (mu.unsqueeze(1) - mu.unsqueeze(0)).pow(2)
     if distance == "kl":
-        pair_distance = 0.5 * (th.log(var_j / var_i) + (var_i + squared_diff) / var_j - 1.0).sum(dim=-1)
+        pair_distance = _gaussian_kl_terms(var_i, var_j, squared_diff).sum(dim=-1)
     elif distance == "bhattacharyya":
         mean_var = 0.5 * (var_i + var_j)
         log_ratio = th.log(mean_var) - 0.5 * (th.log(var_i) + th.log(var_j))
@@ -128,4 +128,9 @@ def gaussian_kl_divergence(mean_q: th.Tensor, var_q: th.Tensor, mean_p: th.Tenso
     :param var_p: variance of p
     :return: a scalar tensor
     """
-    return 0.5 * (th.log(var_p / var_q) + (var_q + (mean_q - mean_p).pow(2)) / var_p - 1.0).sum()
+    return _gaussian_kl_terms(var_q, var_p, (mean_q - mean_p).pow(2)).sum()
+
+
+def _gaussian_kl_terms(var_q: th.Tensor, var_p: th.Tensor, squared_mean_diff: th.Tensor) -> th.Tensor:
+    """Elementwise ``KL(N(m_q, var_q) || N(m_p, var_p))`` of 1-d Gaussians, from ``(m_q - m_p)^2``."""
+    return 0.5 * (th.log(var_p / var_q) + (var_q + squared_mean_diff) / var_p - 1.0)
