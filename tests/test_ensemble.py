@@ -261,3 +261,17 @@ def test_bad_member_sampling_and_measure_are_named():
         EnsembleDynamics(space, spaces.Discrete(2), member_sampling="episode")
     with pytest.raises(ValueError, match="information_measure"):
         EnsembleDynamics(space, spaces.Discrete(2), information_measure="renyi")
+
+
+def test_frozen_block_predicts_and_steps_bit_for_bit_as_outside():
+    model, _ = _fitted_gap_model(n_steps=50)
+    obs, actions = _at(th.linspace(-4.0, 4.0, 32))
+    means, variances = model.predict_members(obs, actions)
+    outside = model.step(obs, actions, th.Generator().manual_seed(3))
+    with model.frozen():
+        assert model._frozen_layers is not None  # the layers are read once for the block
+        frozen_means, frozen_variances = model.predict_members(obs, actions)
+        inside = model.step(obs, actions, th.Generator().manual_seed(3))
+    assert model._frozen_layers is None
+    assert th.equal(means, frozen_means) and th.equal(variances, frozen_variances)
+    assert th.equal(outside[0], inside[0]) and th.equal(outside[1], inside[1])

@@ -258,6 +258,14 @@ class DynamicsModel(nn.Module, ABC):
         next_obs = prediction.mean + variance.sqrt() * noise
         return next_obs, gaussian_information_gain(prediction.epistemic_var, prediction.aleatoric_var)
 
+    def _frozen_inputs(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """``_prepare`` inside ``frozen()``: the same operations, with the statistics read once per block."""
+        units = self._frozen_units
+        assert units is not None
+        obs = obs.reshape(-1, self.obs_dim).to(units.dtype)
+        inputs = (th.cat([obs, self.action_encoder(actions, units.dtype)], dim=-1) - units.input_mean) / units.input_std
+        return obs, inputs
+
     def _frozen_step(
         self, obs: th.Tensor, actions: th.Tensor, generator: th.Generator | None, aleatoric: bool
     ) -> tuple[th.Tensor, th.Tensor]:
@@ -265,8 +273,7 @@ class DynamicsModel(nn.Module, ABC):
         # device, with the normalisers' statistics read once per block instead of through module lookups.
         units = self._frozen_units
         assert units is not None
-        obs = obs.reshape(-1, self.obs_dim).to(units.dtype)
-        inputs = (th.cat([obs, self.action_encoder(actions, units.dtype)], dim=-1) - units.input_mean) / units.input_std
+        obs, inputs = self._frozen_inputs(obs, actions)
         mean, epistemic_var, aleatoric_var = self._predict_normalized(inputs)
         next_mean = obs + (mean * units.target_std + units.target_mean)
         epistemic_var, aleatoric_var = epistemic_var * units.target_var, aleatoric_var * units.target_var

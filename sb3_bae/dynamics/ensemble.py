@@ -85,6 +85,8 @@ class EnsembleDynamics(DynamicsModel):
         self.member_sampling = member_sampling
         # The member of each imagined trajectory, drawn at the first step of a frozen block (trajectory sampling).
         self._trajectory_members: th.Tensor | None = None
+        # ``(weight, bias)`` per layer, read out of the parameter lists once per frozen block (the imagined step).
+        self._frozen_layers: list[tuple[th.Tensor, th.Tensor]] | None = None
         self.hidden_sizes = tuple(hidden_sizes)
         self.batch_size = batch_size
         self.weight_decay = weight_decay
@@ -114,8 +116,9 @@ class EnsembleDynamics(DynamicsModel):
         :return: ``(means, log_variances)``, each ``(n_members, batch, obs_dim)``
         """
         x = inputs.expand(self.n_members, *inputs.shape) if inputs.dim() == 2 else inputs
-        n_layers = len(self.weights)
-        for i, (weight, bias) in enumerate(zip(self.weights, self.biases)):
+        layers = self._frozen_layers or list(zip(self.weights, self.biases))
+        n_layers = len(layers)
+        for i, (weight, bias) in enumerate(layers):
             x = th.baddbmm(bias, x, weight)
             if i < n_layers - 1:
                 x = self.activation(x)
@@ -172,9 +175,14 @@ class EnsembleDynamics(DynamicsModel):
         :param actions: ``(batch,)`` / ``(batch, 1)`` for Discrete, ``(batch, act_dim)`` for Box
         :return: ``(means, variances)``, each ``(n_members, batch, obs_dim)``
         """
-        obs, inputs = self._prepare(obs, actions)
+        units = self._frozen_units
+        if units is None:
+            obs, inputs = self._prepare(obs, actions)
+            means, log_var = self(inputs)
+            return obs + self.target_normalizer.inverse(means), log_var.exp() * self.target_normalizer.std.pow(2)
+        obs, inputs = self._frozen_inputs(obs, actions)
         means, log_var = self(inputs)
-        return obs + self.target_normalizer.inverse(means), log_var.exp() * self.target_normalizer.std.pow(2)
+        return obs + (means * units.target_std + units.target_mean), log_var.exp() * units.target_var
 
     @th.no_grad()
     def information_gain(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
@@ -191,14 +199,15 @@ class EnsembleDynamics(DynamicsModel):
         return mixture_information(*self.predict_members(obs, actions), self.information_measure)
 
     @contextmanager
-    def _trajectory_members_block(self) -> Iterator[None]:
+    def _frozen_block(self) -> Iterator[None]:
+        self._frozen_layers = list(zip(self.weights, self.biases))
         try:
             yield
         finally:
-            self._trajectory_members = None
+            self._trajectory_members, self._frozen_layers = None, None
 
     def _frozen_contexts(self) -> list[AbstractContextManager]:
-        return [self._trajectory_members_block()]
+        return [self._frozen_block()]
 
     def _members_for(self, batch: int, generator: th.Generator | None) -> th.Tensor:
         """The member that draws each row's next state (see ``member_sampling``)."""
@@ -226,8 +235,8 @@ class EnsembleDynamics(DynamicsModel):
         means, variances = self.predict_members(obs, actions)
         batch = means.shape[1]
         member = self._members_for(batch, generator)
-        rows = th.arange(batch, device=self.device)
-        noise = th.randn(means.shape[1:], generator=generator, dtype=self.dtype, device=self.device)
+        rows = th.arange(batch, device=means.device)
+        noise = th.randn(means.shape[1:], generator=generator, dtype=means.dtype, device=means.device)
         next_obs = means[member, rows]
         if aleatoric:
             next_obs = next_obs + variances[member, rows].sqrt() * noise
