@@ -10,6 +10,7 @@ from stable_baselines3.common.env_util import make_vec_env
 import sb3_bae  # noqa: F401  (registers the environments)
 from sb3_bae import BAEPPO
 from sb3_bae.bae import NonFiniteImaginationError, imagine
+from sb3_bae.bae.imagination import spread_states
 from sb3_bae.dynamics import DYNAMICS_MODELS, DynamicsModel
 
 # Tiny settings so every dynamics model runs in a few seconds.
@@ -580,3 +581,38 @@ def test_imagined_starts_from_visited_states():
 def test_imagined_start_fraction_is_checked():
     with pytest.raises(ValueError, match="imagined_start_fraction"):
         BAEPPO("MlpPolicy", "sb3_bae/Unichain-v0", imagined_start_fraction=1.5)
+    with pytest.raises(ValueError, match="imagined_start_sampling"):
+        BAEPPO("MlpPolicy", "sb3_bae/Unichain-v0", imagined_start_sampling="dense")
+
+
+def test_spread_states_ignore_density_and_take_the_edges_first():
+    th.manual_seed(0)
+    # 500 rows at state 0 (where an agent sat) and one row at each of the states 1..27.
+    states = th.cat([th.zeros(500, 1), th.arange(1.0, 28.0)[:, None]])
+    chosen = spread_states(states, 5)
+    assert set(chosen[:3, 0].tolist()) >= {0.0, 27.0}  # both ends of the visited region within the first three
+    gaps = chosen[:, 0].sort().values.diff()
+    assert gaps.min() >= 5  # spread out: uniform draws would be mostly state 0
+    assert bool((chosen[:, None] == states[None]).all(-1).any(-1).all())  # real rows, not averages
+    # Per dimension's standard deviation: a dimension with a tiny scale still spreads the choice.
+    plane = th.stack([th.linspace(0.0, 1.0, 50).repeat(50), 1e-3 * th.linspace(0.0, 1.0, 50).repeat_interleave(50)], 1)
+    corners = spread_states(plane, 4)
+    assert set(map(tuple, (corners / th.tensor([1.0, 1e-3])).round().tolist())) == {(0, 0), (0, 1), (1, 0), (1, 1)}
+    with pytest.raises(ValueError, match="at least one"):
+        spread_states(th.zeros(0, 2), 3)
+
+
+def test_spread_imagined_starts_come_from_the_dataset():
+    env = gym.make("Pendulum-v1")
+    dynamics = ScriptedDynamics(env.observation_space, env.action_space)
+    settings = {**TINY, "n_imagined": 4}
+    model = BAEPPO(
+        "MlpPolicy", env, dynamics=dynamics, imagined_start_fraction=0.5, imagined_start_sampling="spread", seed=0, **settings
+    )
+    model.learn(12)
+    starts = th.as_tensor(model.imagined_buffer.observations[0])
+    visited = model.transition_dataset.observations.float()
+    th.testing.assert_close(starts[:2], visited[-1].expand(2, -1))
+    for row in starts[2:]:
+        assert bool((visited[:-1] == row).all(-1).any())
+    assert not th.equal(starts[2], starts[3])  # farthest-point: two different rows

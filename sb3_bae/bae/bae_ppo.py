@@ -18,7 +18,7 @@ from stable_baselines3.common.utils import obs_as_tensor, update_learning_rate
 from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 
-from sb3_bae.bae.imagination import ImaginationStats, ImaginedRewardFn, TerminationFn, imagine
+from sb3_bae.bae.imagination import ImaginationStats, ImaginedRewardFn, TerminationFn, imagine, spread_states
 from sb3_bae.bae.policies import MlpPolicy, log_prob_and_values, to_env_actions
 from sb3_bae.bae.reward_model import RewardModel
 from sb3_bae.common.info_keys import EXTRINSIC_REWARD, TERMINAL_OBSERVATION, TIME_LIMIT_TRUNCATED
@@ -101,6 +101,9 @@ class BAEPPO(PPO):
         within the horizon of where the agent is; trajectories from states visited earlier let them learn the
         way to a frontier that is further away (the experiments use 0.5 for the SVGP and the ensemble,
         ``sb3_bae.experiments.settings.DYNAMICS_SETTINGS``)
+    :param imagined_start_sampling: how the starts from visited states are drawn: ``"uniform"``, rows of the
+        dataset uniformly (a place where the agent sat for long gives most of them); ``"spread"``, rows spread
+        over the visited region whatever its density, its edges first (``sb3_bae.bae.imagination.spread_states``)
     :param deterministic_real_actions: after the warm-up, take the policy's mode on the real env instead of a
         sample (Algorithm 1 samples); with ``planning_ent_coef`` the imagined policy stays random while the
         real agent follows its plan
@@ -162,6 +165,7 @@ class BAEPPO(PPO):
         planning_batch_size: int | None = None,
         planning_ent_coef: float = 0.0,
         imagined_start_fraction: float = 0.0,
+        imagined_start_sampling: Literal["uniform", "spread"] = "uniform",
         deterministic_real_actions: bool = False,
         real_update: bool = False,
         imagined_obs_margin: float = 0.5,
@@ -219,6 +223,8 @@ class BAEPPO(PPO):
             raise ValueError(f"extrinsic_reward must be 'none', 'learned' or a callable, got {extrinsic_reward!r}")
         if termination_fn is not None and not callable(termination_fn):
             raise ValueError(f"termination_fn must be a callable or None, got {termination_fn!r}")
+        if imagined_start_sampling not in ("uniform", "spread"):
+            raise ValueError(f"imagined_start_sampling must be 'uniform' or 'spread', got {imagined_start_sampling!r}")
         if imagined_sampling not in ("predictive", "epistemic"):
             raise ValueError(f"imagined_sampling must be 'predictive' or 'epistemic', got {imagined_sampling!r}")
         if dynamics_kwargs is not None and not isinstance(dynamics_kwargs, dict):
@@ -240,6 +246,7 @@ class BAEPPO(PPO):
         self.planning_batch_size = planning_batch_size
         self.planning_ent_coef = float(planning_ent_coef)
         self.imagined_start_fraction = float(imagined_start_fraction)
+        self.imagined_start_sampling = imagined_start_sampling
         self.deterministic_real_actions = bool(deterministic_real_actions)
         self.real_update = real_update
         self.imagined_obs_margin = float(imagined_obs_margin)
@@ -358,7 +365,8 @@ class BAEPPO(PPO):
     def _imagined_start_states(self) -> th.Tensor:
         """
         ``(n_envs * n_imagined, obs_dim)``: each env's ``n_imagined`` rows start from its current state, the last
-        ``round(imagined_start_fraction * n_imagined)`` of them from real states drawn from the dataset instead.
+        ``round(imagined_start_fraction * n_imagined)`` of them from real states drawn from the dataset instead
+        (as ``imagined_start_sampling`` says).
         """
         start_obs = obs_as_tensor(self._last_obs, self.device).float().repeat_interleave(self.n_imagined, dim=0)  # type: ignore[arg-type]
         n_from_data = round(self.imagined_start_fraction * self.n_imagined)
@@ -366,7 +374,11 @@ class BAEPPO(PPO):
             return start_obs
         assert self.transition_dataset is not None
         visited = self.transition_dataset.observations
-        drawn = visited[th.randint(len(visited), (self.n_envs * n_from_data,))].to(self.device, th.float32)
+        n_drawn = self.n_envs * n_from_data
+        if self.imagined_start_sampling == "spread":
+            drawn = spread_states(visited, n_drawn).to(self.device, th.float32)
+        else:
+            drawn = visited[th.randint(len(visited), (n_drawn,))].to(self.device, th.float32)
         per_env = start_obs.view(self.n_envs, self.n_imagined, -1)  # a view: writing it writes start_obs
         per_env[:, self.n_imagined - n_from_data :] = drawn.view(self.n_envs, n_from_data, -1)
         return start_obs

@@ -20,7 +20,14 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from sb3_bae.bae.policies import action_bounds, log_prob_and_values, sample_actions, to_env_actions
 from sb3_bae.dynamics.base import DynamicsModel
 
-__all__ = ["ImaginationStats", "ImaginedRewardFn", "NonFiniteImaginationError", "TerminationFn", "imagine"]
+__all__ = [
+    "ImaginationStats",
+    "ImaginedRewardFn",
+    "NonFiniteImaginationError",
+    "TerminationFn",
+    "imagine",
+    "spread_states",
+]
 
 # (obs, action, next_obs) -> reward (batch,) / terminated (batch,) bool, all torch tensors
 ImaginedRewardFn = Callable[[th.Tensor, th.Tensor, th.Tensor], th.Tensor]
@@ -46,6 +53,31 @@ class ImaginationStats:
     eig_max: float
     imagined_return: float
     n_transitions: int
+
+
+def spread_states(states: th.Tensor, n: int, max_candidates: int = 2048) -> th.Tensor:
+    """
+    ``n`` rows of ``states`` spread over the region they cover, whatever their density: greedy farthest-point
+    selection (a random first row, then each time the row farthest from those chosen) in units of each
+    dimension's standard deviation, over a random subset of at most ``max_candidates`` rows. A region where the
+    agent spent many steps weighs no more than one it passed once, and the rows at the edges of the visited
+    region (its frontier) come first. Uses torch's global random state.
+
+    :param states: ``(N, obs_dim)`` with ``N >= 1``
+    :param n: number of rows to return (rows repeat when ``n`` exceeds the number of distinct candidates)
+    :param max_candidates: the selection is ``O(n * max_candidates)``
+    :return: ``(n, obs_dim)``
+    """
+    if len(states) == 0:
+        raise ValueError("spread_states needs at least one state")
+    candidates = states[th.randperm(len(states))[:max_candidates]] if len(states) > max_candidates else states
+    scaled = candidates / candidates.std(dim=0, unbiased=False).clamp_min(1e-8)
+    chosen = [int(th.randint(len(candidates), ()))]
+    distance = (scaled - scaled[chosen[0]]).pow(2).sum(-1)
+    for _ in range(n - 1):
+        chosen.append(int(distance.argmax()))
+        distance = th.minimum(distance, (scaled - scaled[chosen[-1]]).pow(2).sum(-1))
+    return candidates[th.tensor(chosen)]
 
 
 def _first_false(flags: th.Tensor) -> int:
