@@ -156,6 +156,27 @@ def test_gae_does_not_cross_imagined_trajectories():
     assert not np.allclose(low[:, 0], high[:, 0])
 
 
+@pytest.mark.parametrize("out_of_bounds", ["clip", "stay"])
+def test_out_of_bounds_predictions_are_clipped_or_not_taken(out_of_bounds):
+    horizon = 3
+    buffer, env = _scripted_buffer(1, horizon)
+    dynamics = ScriptedDynamics(env.observation_space, env.action_space, value=0.6, epistemic=0.0)
+    model = BAEPPO("MlpPolicy", env, dynamics=dynamics, seed=0)
+    # Each step moves both coordinates by +0.6; the second would leave [-1, 1] in its first coordinate only.
+    start, low, high = th.tensor([[0.0, -1.0]]), th.tensor([-1.0, -1.0]), th.tensor([1.0, 10.0])
+    imagine(model.policy, dynamics, buffer, start, low, high, aleatoric=False, out_of_bounds=out_of_bounds)
+    states = buffer.observations[:, 0]
+    np.testing.assert_allclose(states[1], [0.6, -0.4], atol=1e-5)
+    if out_of_bounds == "clip":  # each dimension on its own: a state no step of the model leads to
+        np.testing.assert_allclose(states[2], [1.0, 0.2], atol=1e-5)
+    else:  # the whole step is not taken
+        np.testing.assert_allclose(states[2], [0.6, -0.4], atol=1e-5)
+    with pytest.raises(ValueError, match="out_of_bounds"):
+        imagine(model.policy, dynamics, buffer, start, low, high, out_of_bounds="wrap")
+    with pytest.raises(ValueError, match="imagined_out_of_bounds"):
+        BAEPPO("MlpPolicy", env, imagined_out_of_bounds="wrap")
+
+
 def test_termination_stops_returns_and_restarts_trajectory():
     horizon, gamma = 5, 0.9
     buffer, env = _scripted_buffer(1, horizon, gamma=gamma)

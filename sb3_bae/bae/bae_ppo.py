@@ -113,6 +113,9 @@ class BAEPPO(PPO):
     :param imagined_obs_margin: imagined states are clipped to the range of the real states seen so far, in
         the agent's units, widened by this fraction of it on each side (and to the observation space's bounds,
         normalised under ``VecNormalize``)
+    :param imagined_out_of_bounds: a predicted next state outside those bounds is clipped to them dimension by
+        dimension (``"clip"``) or not taken, the trajectory staying where it is (``"stay"``; see
+        ``sb3_bae.bae.imagination.imagine``)
     :param imagined_reward_bound: imagined rewards are clipped to ``[-bound, bound]``
     :param imagined_sampling: ``"predictive"`` draws imagined next states from the posterior predictive;
         ``"epistemic"`` from the posterior of the latent dynamics only (no observation noise), so that noise on
@@ -169,6 +172,7 @@ class BAEPPO(PPO):
         deterministic_real_actions: bool = False,
         real_update: bool = False,
         imagined_obs_margin: float = 0.5,
+        imagined_out_of_bounds: Literal["clip", "stay"] = "clip",
         imagined_reward_bound: float = 1e3,
         imagined_sampling: Literal["predictive", "epistemic"] = "predictive",
         _init_setup_model: bool = True,
@@ -223,6 +227,8 @@ class BAEPPO(PPO):
             raise ValueError(f"extrinsic_reward must be 'none', 'learned' or a callable, got {extrinsic_reward!r}")
         if termination_fn is not None and not callable(termination_fn):
             raise ValueError(f"termination_fn must be a callable or None, got {termination_fn!r}")
+        if imagined_out_of_bounds not in ("clip", "stay"):
+            raise ValueError(f"imagined_out_of_bounds must be 'clip' or 'stay', got {imagined_out_of_bounds!r}")
         if imagined_start_sampling not in ("uniform", "spread"):
             raise ValueError(f"imagined_start_sampling must be 'uniform' or 'spread', got {imagined_start_sampling!r}")
         if imagined_sampling not in ("predictive", "epistemic"):
@@ -250,6 +256,7 @@ class BAEPPO(PPO):
         self.deterministic_real_actions = bool(deterministic_real_actions)
         self.real_update = real_update
         self.imagined_obs_margin = float(imagined_obs_margin)
+        self.imagined_out_of_bounds = imagined_out_of_bounds
         self.imagined_reward_bound = float(imagined_reward_bound)
         self.imagined_sampling = imagined_sampling
         self.transition_dataset: TransitionDataset | None = None
@@ -401,6 +408,7 @@ class BAEPPO(PPO):
             reward_bound=self.imagined_reward_bound,
             real_step=self.num_timesteps,
             aleatoric=self.imagined_sampling == "predictive",
+            out_of_bounds=self.imagined_out_of_bounds,
         )
         self._last_imagined_buffer = buffer
         return buffer, stats

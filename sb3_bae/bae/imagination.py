@@ -97,6 +97,7 @@ def imagine(
     reward_bound: float = 1e3,
     real_step: int = 0,
     aleatoric: bool = True,
+    out_of_bounds: str = "clip",
 ) -> ImaginationStats:
     """
     Fill ``buffer`` with ``buffer.n_envs`` imagined trajectories of ``buffer.buffer_size`` steps.
@@ -122,8 +123,15 @@ def imagine(
     :param real_step: the real timestep, named in errors
     :param aleatoric: draw next states from the posterior predictive (True) or from the posterior of the latent
         dynamics only, without observation noise (False)
+    :param out_of_bounds: what happens to a predicted next state outside ``[obs_low, obs_high]``: ``"clip"``,
+        each dimension is clipped to its bound; ``"stay"``, the trajectory stays at its current state (the
+        transition is still rewarded with its information gain). Clipping dimensions one by one can make a
+        state that no real state resembles (e.g. off a curve that the observations lie on), where a model
+        disagrees with itself at its maximum; staying keeps the imagined states among those the model knows
     :return: statistics of the imagined batch
     """
+    if out_of_bounds not in ("clip", "stay"):
+        raise ValueError(f"out_of_bounds must be 'clip' or 'stay', got {out_of_bounds!r}")
     n_trajectories, horizon = buffer.n_envs, buffer.buffer_size
     if start_obs.shape[0] != n_trajectories:
         raise ValueError(f"start_obs has {start_obs.shape[0]} rows but the buffer has {n_trajectories} columns")
@@ -156,7 +164,11 @@ def imagine(
             # below, so without terminations it shows in the next stored state; a restart would hide it.
             if termination_fn is not None:
                 model_finite[step] = th.isfinite(next_obs).all()
-            next_obs = th.maximum(th.minimum(next_obs, obs_high), obs_low)
+            if out_of_bounds == "clip":
+                next_obs = th.maximum(th.minimum(next_obs, obs_high), obs_low)
+            else:
+                outside = ((next_obs < obs_low) | (next_obs > obs_high)).any(dim=-1, keepdim=True)
+                next_obs = th.where(outside, obs, next_obs)
             reward = eig_coef * gain
             if reward_fn is not None:
                 reward = reward + reward_fn(obs, model_actions, next_obs).to(device, th.float32).reshape(-1)
