@@ -173,6 +173,15 @@ def test_out_of_bounds_predictions_are_clipped_or_not_taken(out_of_bounds):
         np.testing.assert_allclose(states[2], [0.6, -0.4], atol=1e-5)
     with pytest.raises(ValueError, match="out_of_bounds"):
         imagine(model.policy, dynamics, buffer, start, low, high, out_of_bounds="wrap")
+
+    # A prediction with NaN in one dimension and out of bounds in another must still raise, not be "stayed".
+    def nan_and_far(inputs):
+        mean = th.tensor([[float("nan"), 50.0]]).expand(inputs.shape[0], 2)
+        return mean, th.zeros_like(mean), th.full_like(mean, 1e-6)  # a finite information gain
+
+    dynamics._predict_normalized = nan_and_far
+    with pytest.raises(NonFiniteImaginationError):
+        imagine(model.policy, dynamics, buffer, start, low, high, aleatoric=False, out_of_bounds=out_of_bounds)
     with pytest.raises(ValueError, match="imagined_out_of_bounds"):
         BAEPPO("MlpPolicy", env, imagined_out_of_bounds="wrap")
 
@@ -621,19 +630,37 @@ def test_spread_states_ignore_density_and_take_the_edges_first():
     assert set(map(tuple, (corners / th.tensor([1.0, 1e-3])).round().tolist())) == {(0, 0), (0, 1), (1, 0), (1, 1)}
     with pytest.raises(ValueError, match="at least one"):
         spread_states(th.zeros(0, 2), 3)
+    with pytest.raises(ValueError, match="n >= 1"):
+        spread_states(states, 0)
+    # More picks than distinct rows: the distinct rows are used again in turn, not the first row over and over.
+    few = spread_states(th.tensor([[0.0], [0.0], [1.0], [2.0], [3.0]]), 10)[:, 0].tolist()
+    assert sorted(set(few)) == [0.0, 1.0, 2.0, 3.0] and max(few.count(v) for v in set(few)) == 3
 
 
-def test_spread_imagined_starts_come_from_the_dataset():
-    env = gym.make("Pendulum-v1")
+def test_spread_imagined_starts_come_from_spread_states(monkeypatch):
+    import sb3_bae.bae.bae_ppo as bae_ppo_module
+
+    calls = []
+
+    def spy(states, n):
+        calls.append((states.clone(), n))
+        return spread_states(states, n)
+
+    monkeypatch.setattr(bae_ppo_module, "spread_states", spy)
+    env = make_vec_env("Pendulum-v1", n_envs=2, seed=0)
     dynamics = ScriptedDynamics(env.observation_space, env.action_space)
     settings = {**TINY, "n_imagined": 4}
     model = BAEPPO(
         "MlpPolicy", env, dynamics=dynamics, imagined_start_fraction=0.5, imagined_start_sampling="spread", seed=0, **settings
     )
-    model.learn(12)
-    starts = th.as_tensor(model.imagined_buffer.observations[0])
-    visited = model.transition_dataset.observations.float()
-    th.testing.assert_close(starts[:2], visited[-1].expand(2, -1))
-    for row in starts[2:]:
-        assert bool((visited[:-1] == row).all(-1).any())
-    assert not th.equal(starts[2], starts[3])  # farthest-point: two different rows
+    model.learn(24)
+    assert calls and all(n == 2 * 2 for _, n in calls)  # n_envs x round(0.5 * n_imagined) per plan
+    states, _ = calls[-1]
+    th.testing.assert_close(states, model.transition_dataset.observations[: len(states)])
+    starts = th.as_tensor(model.imagined_buffer.observations[0]).view(2, 4, -1)  # per env: 2 current, 2 spread
+    for env_starts in starts:
+        assert th.equal(env_starts[0], env_starts[1])
+        for row in env_starts[2:]:
+            assert bool((states == row).all(-1).any())
+    with pytest.warns(UserWarning, match="no effect"):
+        BAEPPO("MlpPolicy", "Pendulum-v1", imagined_start_sampling="spread")

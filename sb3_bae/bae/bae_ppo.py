@@ -103,14 +103,16 @@ class BAEPPO(PPO):
         ``sb3_bae.experiments.settings.DYNAMICS_SETTINGS``)
     :param imagined_start_sampling: how the starts from visited states are drawn: ``"uniform"``, rows of the
         dataset uniformly (a place where the agent sat for long gives most of them); ``"spread"``, rows spread
-        over the visited region whatever its density, its edges first (``sb3_bae.bae.imagination.spread_states``)
+        over the visited region whatever its density, its edges first (``sb3_bae.bae.imagination.spread_states``;
+        after a random first row the choice is deterministic, so each plan starts from nearly the same extreme
+        states). It only matters with ``imagined_start_fraction > 0``
     :param deterministic_real_actions: after the warm-up, take the policy's mode on the real env instead of a
         sample (Algorithm 1 samples); with ``planning_ent_coef`` the imagined policy stays random while the
         real agent follows its plan
     :param real_update: also run SB3's own PPO update (``train/*`` logs) on each real rollout of ``n_steps``
         steps, with the env's rewards: for tasks whose reward the agent should also learn to collect, on top of
         the planned exploration. Off in the paper
-    :param imagined_obs_margin: imagined states are clipped to the range of the real states seen so far, in
+    :param imagined_obs_margin: imagined states are kept within the range of the real states seen so far, in
         the agent's units, widened by this fraction of it on each side (and to the observation space's bounds,
         normalised under ``VecNormalize``)
     :param imagined_out_of_bounds: a predicted next state outside those bounds is clipped to them dimension by
@@ -227,10 +229,16 @@ class BAEPPO(PPO):
             raise ValueError(f"extrinsic_reward must be 'none', 'learned' or a callable, got {extrinsic_reward!r}")
         if termination_fn is not None and not callable(termination_fn):
             raise ValueError(f"termination_fn must be a callable or None, got {termination_fn!r}")
-        if imagined_out_of_bounds not in ("clip", "stay"):
-            raise ValueError(f"imagined_out_of_bounds must be 'clip' or 'stay', got {imagined_out_of_bounds!r}")
         if imagined_start_sampling not in ("uniform", "spread"):
             raise ValueError(f"imagined_start_sampling must be 'uniform' or 'spread', got {imagined_start_sampling!r}")
+        if imagined_start_sampling == "spread" and imagined_start_fraction == 0:
+            warnings.warn(
+                "imagined_start_sampling='spread' has no effect with imagined_start_fraction=0: every imagined "
+                "trajectory starts from the current state",
+                stacklevel=2,
+            )
+        if imagined_out_of_bounds not in ("clip", "stay"):
+            raise ValueError(f"imagined_out_of_bounds must be 'clip' or 'stay', got {imagined_out_of_bounds!r}")
         if imagined_sampling not in ("predictive", "epistemic"):
             raise ValueError(f"imagined_sampling must be 'predictive' or 'epistemic', got {imagined_sampling!r}")
         if dynamics_kwargs is not None and not isinstance(dynamics_kwargs, dict):

@@ -10,6 +10,7 @@ state does not depend on, are computed afterwards in one batched pass, and the b
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 import torch as th
@@ -64,19 +65,24 @@ def spread_states(states: th.Tensor, n: int, max_candidates: int = 2048) -> th.T
     region (its frontier) come first. Uses torch's global random state.
 
     :param states: ``(N, obs_dim)`` with ``N >= 1``
-    :param n: number of rows to return (rows repeat when ``n`` exceeds the number of distinct candidates)
+    :param n: number of rows to return, at least 1; once every distinct candidate is chosen, the chosen rows
+        are used again in the order they were chosen
     :param max_candidates: the selection is ``O(n * max_candidates)``
     :return: ``(n, obs_dim)``
     """
     if len(states) == 0:
         raise ValueError("spread_states needs at least one state")
+    if n < 1:
+        raise ValueError(f"spread_states needs n >= 1, got {n}")
     candidates = states[th.randperm(len(states))[:max_candidates]] if len(states) > max_candidates else states
     scaled = candidates / candidates.std(dim=0, unbiased=False).clamp_min(1e-8)
     chosen = [int(th.randint(len(candidates), ()))]
     distance = (scaled - scaled[chosen[0]]).pow(2).sum(-1)
-    for _ in range(n - 1):
+    while len(chosen) < n and bool(distance.max() > 0):
         chosen.append(int(distance.argmax()))
         distance = th.minimum(distance, (scaled - scaled[chosen[-1]]).pow(2).sum(-1))
+    distinct = len(chosen)
+    chosen += [chosen[i % distinct] for i in range(n - distinct)]
     return candidates[th.tensor(chosen)]
 
 
@@ -97,7 +103,7 @@ def imagine(
     reward_bound: float = 1e3,
     real_step: int = 0,
     aleatoric: bool = True,
-    out_of_bounds: str = "clip",
+    out_of_bounds: Literal["clip", "stay"] = "clip",
 ) -> ImaginationStats:
     """
     Fill ``buffer`` with ``buffer.n_envs`` imagined trajectories of ``buffer.buffer_size`` steps.
@@ -106,7 +112,8 @@ def imagine(
     Actions come from the current policy, next states are draws from the posterior predictive, and each
     transition is rewarded ``eig_coef * EIG(s, a) + reward_fn(s, a, s')``. A trajectory that
     ``termination_fn`` ends restarts from its real start state (marked as an episode start, so GAE stops
-    there). Imagined states are clipped to ``[obs_low, obs_high]`` and rewards to ``+-reward_bound`` so a policy
+    there). Imagined states are kept within ``[obs_low, obs_high]`` (see ``out_of_bounds``) and rewards within
+    ``+-reward_bound`` so a policy
     cannot exploit an untrained model's extrapolation; a NaN or inf that appears anyway raises, naming the
     first imagined step it appeared at.
 
@@ -168,6 +175,8 @@ def imagine(
                 next_obs = th.maximum(th.minimum(next_obs, obs_high), obs_low)
             else:
                 outside = ((next_obs < obs_low) | (next_obs > obs_high)).any(dim=-1, keepdim=True)
+                # A non-finite prediction is kept, so that the checks after the loop name it.
+                outside &= th.isfinite(next_obs).all(dim=-1, keepdim=True)
                 next_obs = th.where(outside, obs, next_obs)
             reward = eig_coef * gain
             if reward_fn is not None:

@@ -262,7 +262,8 @@ class DynamicsModel(nn.Module, ABC):
         """``_prepare`` inside ``frozen()``: the same operations, with the statistics read once per block."""
         units = self._frozen_units
         assert units is not None
-        obs = obs.reshape(-1, self.obs_dim).to(units.dtype)
+        obs = th.as_tensor(obs, device=units.device).reshape(-1, self.obs_dim).to(units.dtype)
+        actions = th.as_tensor(actions, device=units.device)
         inputs = (th.cat([obs, self.action_encoder(actions, units.dtype)], dim=-1) - units.input_mean) / units.input_std
         return obs, inputs
 
