@@ -33,6 +33,8 @@ def main() -> None:
     model = make_bae(env, args.env, args.dynamics, args.seed, **args.method_kwargs)
     model.learn(args.steps)
     buffer = model.imagined_buffer
+    if buffer is None:
+        parser.error(f"no plan ran in {args.steps} real steps: the warm-up is {model.learning_starts} steps")
     shown = slice(0, args.trajectories)
     print(f"{args.env}, BAE {args.dynamics} seed {args.seed}, last plan before real step {args.steps}")
     print("imagination bounds (low, high):", *[bound.numpy() for bound in model.imagined_obs_bounds()])
