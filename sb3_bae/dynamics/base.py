@@ -93,24 +93,19 @@ class DynamicsModel(nn.Module, ABC):
         """A dataset with this model's spaces."""
         return TransitionDataset(self.observation_space, self.action_space, capacity=capacity)
 
-    def _encode(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
-        # Unchecked: the imagination loop's hot path, whose outputs are checked instead.
-        inputs = th.cat([obs, self.action_encoder(actions, self.dtype)], dim=-1)
-        return self.input_normalizer(inputs)
-
     def encode(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
         """Normalised model inputs ``(batch, input_dim)`` for raw observations and actions."""
         obs = th.as_tensor(obs, device=self.device).reshape(-1, self.obs_dim).to(self.dtype)
         actions = th.as_tensor(actions, device=self.device)
         check_finite("observations", obs)
         check_finite("actions", actions.to(self.dtype))
-        return self._encode(obs, actions)
+        return self.input_normalizer(th.cat([obs, self.action_encoder(actions, self.dtype)], dim=-1))
 
     def _prepare(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """``(obs, normalised inputs)`` for a prediction: checked, except inside ``frozen()``."""
-        obs = th.as_tensor(obs, device=self.device).reshape(-1, self.obs_dim).to(self.dtype)
         if self._frozen_units is not None:
-            return obs, self._encode(obs, th.as_tensor(actions, device=self.device))
+            return self._frozen_inputs(obs, actions)
+        obs = th.as_tensor(obs, device=self.device).reshape(-1, self.obs_dim).to(self.dtype)
         return obs, self.encode(obs, actions)
 
     def normalized_data(self, dataset: TransitionDataset) -> tuple[th.Tensor, th.Tensor]:

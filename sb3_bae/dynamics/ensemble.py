@@ -175,13 +175,11 @@ class EnsembleDynamics(DynamicsModel):
         :param actions: ``(batch,)`` / ``(batch, 1)`` for Discrete, ``(batch, act_dim)`` for Box
         :return: ``(means, variances)``, each ``(n_members, batch, obs_dim)``
         """
+        obs, inputs = self._prepare(obs, actions)
+        means, log_var = self(inputs)
         units = self._frozen_units
         if units is None:
-            obs, inputs = self._prepare(obs, actions)
-            means, log_var = self(inputs)
             return obs + self.target_normalizer.inverse(means), log_var.exp() * self.target_normalizer.std.pow(2)
-        obs, inputs = self._frozen_inputs(obs, actions)
-        means, log_var = self(inputs)
         return obs + (means * units.target_std + units.target_mean), log_var.exp() * units.target_var
 
     @th.no_grad()
