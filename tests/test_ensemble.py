@@ -275,3 +275,42 @@ def test_frozen_block_predicts_and_steps_bit_for_bit_as_outside():
     assert model._frozen_layers is None
     assert th.equal(means, frozen_means) and th.equal(variances, frozen_variances)
     assert th.equal(outside[0], inside[0]) and th.equal(outside[1], inside[1])
+
+
+def test_residual_variance_floor_is_the_members_training_error():
+    # Noiseless data: the learned variances fall towards their floor, below the members' fitting error.
+    th.manual_seed(0)
+    x = np.linspace(-3.0, 3.0, 60)
+    models = {}
+    for floor in ("learned", "residual"):
+        th.manual_seed(0)
+        model = EnsembleDynamics(OBS_1D, ACT_1D, n_members=5, learning_rate=1e-2, variance_floor=floor)
+        dataset = model.make_dataset()
+        dataset.add(np.zeros((len(x), 1)), x[:, None], np.sin(x)[:, None])
+        model.fit(dataset, 300)
+        models[floor] = model
+    learned, residual = models["learned"], models["residual"]
+    assert th.isinf(learned.residual_log_var).all()  # the default never sets it
+    # Training is the same: the floor only enters predictions.
+    for a, b in zip(learned.parameters(), residual.parameters()):
+        th.testing.assert_close(a, b)
+    inputs, targets = residual.normalized_data(dataset)
+    with th.no_grad():
+        means, raw_log_var = residual(inputs)
+    expected = (targets - means).pow(2).mean(dim=(0, 1))
+    th.testing.assert_close(residual.residual_log_var.exp(), expected)
+    obs, actions = _at(x)
+    _, variances = residual.predict_members(obs, actions)
+    floor_env_units = expected * residual.target_normalizer.std.pow(2)
+    assert bool((variances >= floor_env_units * (1 - 1e-5)).all())
+    _, learned_variances = learned.predict_members(obs, actions)
+    assert bool((raw_log_var.exp() < expected).any())  # the floor binds somewhere
+    assert bool((variances >= learned_variances).all())
+    # Where it binds, the members' residual disagreement on the data counts for less.
+    assert residual.information_gain(obs, actions).mean() < learned.information_gain(obs, actions).mean()
+    # Round trip: the floor is part of the state.
+    copy = EnsembleDynamics(OBS_1D, ACT_1D, n_members=5, variance_floor="residual")
+    copy.load_state_dict(residual.state_dict())
+    th.testing.assert_close(copy.predict_members(obs, actions)[1], variances)
+    with pytest.raises(ValueError, match="variance_floor"):
+        EnsembleDynamics(OBS_1D, ACT_1D, variance_floor="constant")

@@ -47,6 +47,10 @@ class EnsembleDynamics(DynamicsModel):
     :param member_sampling: which member draws an imagined next state: ``"step"``, a uniformly chosen member at
         every step (the mixture, step by step); ``"trajectory"``, one member per imagined trajectory (row) for a
         whole ``frozen()`` block, as PETS' TS-inf, so that each trajectory follows one consistent model
+    :param variance_floor: the least variance a prediction may carry: ``"learned"``, the learned soft minimum
+        only; ``"residual"``, also the members' mean squared error on the training data (per output, set at
+        every ``fit``), so that on noiseless dynamics the members' residual fitting error, which more data would
+        not remove, is not read as disagreement (training is unchanged; only predictions are floored)
     """
 
     def __init__(
@@ -66,6 +70,7 @@ class EnsembleDynamics(DynamicsModel):
         activation: type[nn.Module] = nn.SiLU,
         information_measure: str = "jensen_renyi",
         member_sampling: str = "step",
+        variance_floor: str = "learned",
     ) -> None:
         super().__init__(observation_space, action_space, learning_rate=learning_rate)
         if n_members < 1:
@@ -80,9 +85,12 @@ class EnsembleDynamics(DynamicsModel):
             raise ValueError(f"information_measure must be one of {MIXTURE_INFORMATION_MEASURES}, got {information_measure!r}")
         if member_sampling not in ("step", "trajectory"):
             raise ValueError(f"member_sampling must be 'step' or 'trajectory', got {member_sampling!r}")
+        if variance_floor not in ("learned", "residual"):
+            raise ValueError(f"variance_floor must be 'learned' or 'residual', got {variance_floor!r}")
         self.n_members = n_members
         self.information_measure = information_measure
         self.member_sampling = member_sampling
+        self.variance_floor = variance_floor
         # The member of each imagined trajectory, drawn at the first step of a frozen block (trajectory sampling).
         self._trajectory_members: th.Tensor | None = None
         # ``(weight, bias)`` per layer, read out of the parameter lists once per frozen block (the imagined step).
@@ -105,6 +113,8 @@ class EnsembleDynamics(DynamicsModel):
             self.biases.append(nn.Parameter(th.empty(n_members, 1, fan_out).uniform_(-bound, bound)))
         self.max_log_var = nn.Parameter(th.full((self.obs_dim,), float(max_log_var)))
         self.min_log_var = nn.Parameter(th.full((self.obs_dim,), float(min_log_var)))
+        # log of the members' mean squared training error per output (normalised units); -inf: no floor yet.
+        self.register_buffer("residual_log_var", th.full((self.obs_dim,), -math.inf))
         self._build_optimizer()
 
     def forward(self, inputs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
@@ -159,10 +169,21 @@ class EnsembleDynamics(DynamicsModel):
             loss.backward()
             self.optimizer.step()
             total += float(nll.detach()) / self.n_members
+        if self.variance_floor == "residual":
+            with th.no_grad():
+                means, _ = self(inputs)
+                self.residual_log_var.copy_((targets - means).pow(2).mean(dim=(0, 1)).log())
         return total / max(n_steps, 1)
 
-    def _predict_normalized(self, inputs: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    def _predictive(self, inputs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """``forward`` with the log-variances raised to ``variance_floor`` (predictions, not training)."""
         means, log_var = self(inputs)
+        if self.variance_floor == "residual":
+            log_var = th.maximum(log_var, self.residual_log_var)
+        return means, log_var
+
+    def _predict_normalized(self, inputs: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        means, log_var = self._predictive(inputs)
         # Moments of the uniform mixture: law of total variance over the member index.
         return means.mean(dim=0), means.var(dim=0, unbiased=False), log_var.exp().mean(dim=0)
 
@@ -176,7 +197,7 @@ class EnsembleDynamics(DynamicsModel):
         :return: ``(means, variances)``, each ``(n_members, batch, obs_dim)``
         """
         obs, inputs = self._prepare(obs, actions)
-        means, log_var = self(inputs)
+        means, log_var = self._predictive(inputs)
         units = self._frozen_units
         if units is None:
             return obs + self.target_normalizer.inverse(means), log_var.exp() * self.target_normalizer.std.pow(2)
