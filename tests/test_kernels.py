@@ -96,3 +96,28 @@ def test_cholesky_clear_errors() -> None:
         cholesky_with_jitter(th.full((3, 3), float("nan")))
     with pytest.raises(RuntimeError, match="not positive definite"):
         cholesky_with_jitter(-th.eye(3))
+
+
+def test_bounded_lengthscales_stay_below_the_bound_and_round_trip() -> None:
+    kernel = RBFKernel(2, (2,), lengthscale=1.0, max_lengthscale=2.0).double()
+    th.testing.assert_close(kernel.lengthscale, th.ones(2, 1, 2, dtype=th.float64))
+    with th.no_grad():
+        kernel.raw_lengthscale.fill_(50.0)  # as far as an optimiser could push it
+    assert bool((kernel.lengthscale <= 2.0).all()) and bool((kernel.lengthscale > 1.99).all())
+    value = th.tensor([[[0.5, 1.9]], [[0.8, 1.2]]], dtype=th.float64)
+    kernel.set_hyperparameters(lengthscale=value)
+    th.testing.assert_close(kernel.lengthscale, value)
+    x = th.randn(6, 2, dtype=th.float64)
+    with th.no_grad():
+        np.testing.assert_allclose(
+            kernel(x, x)[1].numpy(),
+            reference_kernel("rbf", x.numpy(), x.numpy(), value[1, 0].numpy(), 1.0),
+            rtol=1e-8,
+            atol=1e-12,
+        )
+    kernel(x, x).sum().backward()
+    assert th.isfinite(kernel.raw_lengthscale.grad).all()
+    with pytest.raises(ValueError, match="max_lengthscale"):
+        kernel.set_hyperparameters(lengthscale=2.5)
+    with pytest.raises(ValueError, match="max_lengthscale"):
+        RBFKernel(2, lengthscale=1.0, max_lengthscale=1.0)

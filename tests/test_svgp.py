@@ -350,3 +350,20 @@ def test_closed_form_fit_keeps_q_out_of_the_optimiser(line_spaces, gap_data) -> 
     th.testing.assert_close(closed.head.variational_mean, fitted_mean)  # the fit left q at its optimum
     with pytest.raises(ValueError, match="variational"):
         make_dynamics("svgp", *line_spaces, variational="exact")
+
+
+def test_max_lengthscale_bounds_the_learned_lengthscales():
+    # Targets that do not depend on the second input: unbounded, its lengthscale grows; bounded, it cannot.
+    rng = np.random.default_rng(0)
+    obs = rng.uniform(-1, 1, (200, 1))
+    actions = rng.uniform(-1, 1, (200, 1))
+    lengthscales = {}
+    for bound in (None, 1.5):
+        th.manual_seed(0)
+        model = SVGPDynamics(spaces.Box(-2, 2, (1,)), spaces.Box(-1, 1, (1,)), learning_rate=5e-2, max_lengthscale=bound)
+        dataset = model.make_dataset()
+        dataset.add(obs, actions, obs + np.sin(3 * obs))
+        model.fit(dataset, 300)
+        lengthscales[bound] = model.head.kernel.lengthscale.detach()[0, 0]
+    assert float(lengthscales[None][1]) > 1.5
+    assert bool((lengthscales[1.5] < 1.5).all())

@@ -3,7 +3,8 @@
 Kernels carry a batch shape (one independent GP per output dimension, appendix C.1.1): with
 ``batch_shape=(obs_dim,)`` the outputscale has shape ``(obs_dim,)`` and the ARD lengthscales
 ``(obs_dim, 1, input_dim)``, so ``kernel(x1, x2)`` evaluates all ``obs_dim`` covariance matrices in one call.
-Positive hyperparameters are stored unconstrained and mapped through softplus.
+Positive hyperparameters are stored unconstrained and mapped through softplus (the lengthscales through a
+scaled sigmoid instead when they have an upper bound).
 """
 
 import math
@@ -83,25 +84,47 @@ class Kernel(nn.Module, ABC):
     :param batch_shape: batch of independent kernels (e.g. ``(obs_dim,)``), one hyperparameter set each
     :param lengthscale: initial lengthscale (all dimensions)
     :param outputscale: initial outputscale (prior variance of the latent function)
+    :param max_lengthscale: upper bound on every lengthscale (``lengthscale = max * sigmoid(raw)``), ``None`` for
+        none; a bound keeps the function from being learned flat along inputs the data barely varies it with
     """
 
     def __init__(
-        self, input_dim: int, batch_shape: tuple[int, ...] = (), lengthscale: float = 1.0, outputscale: float = 1.0
+        self,
+        input_dim: int,
+        batch_shape: tuple[int, ...] = (),
+        lengthscale: float = 1.0,
+        outputscale: float = 1.0,
+        max_lengthscale: float | None = None,
     ) -> None:
         super().__init__()
         if input_dim < 1:
             raise ValueError(f"input_dim must be positive, got {input_dim}")
         if lengthscale <= 0 or outputscale <= 0:
             raise ValueError(f"lengthscale and outputscale must be positive, got {lengthscale}, {outputscale}")
+        if max_lengthscale is not None and not lengthscale < max_lengthscale:
+            raise ValueError(f"lengthscale ({lengthscale}) must be below max_lengthscale ({max_lengthscale})")
         self.input_dim = input_dim
         self.batch_shape = tuple(batch_shape)
-        self.raw_lengthscale = nn.Parameter(inverse_softplus(th.full((*self.batch_shape, 1, input_dim), float(lengthscale))))
+        self.max_lengthscale = max_lengthscale
+        self.raw_lengthscale = nn.Parameter(
+            self._raw_lengthscale(th.full((*self.batch_shape, 1, input_dim), float(lengthscale)))
+        )
         self.raw_outputscale = nn.Parameter(inverse_softplus(th.full(self.batch_shape, float(outputscale))))
 
     @property
     def lengthscale(self) -> th.Tensor:
         """ARD lengthscales, ``(*batch_shape, 1, input_dim)``."""
-        return F.softplus(self.raw_lengthscale)
+        if self.max_lengthscale is None:
+            return F.softplus(self.raw_lengthscale)
+        return self.max_lengthscale * th.sigmoid(self.raw_lengthscale)
+
+    def _raw_lengthscale(self, value: th.Tensor) -> th.Tensor:
+        """The unconstrained value of lengthscales ``value`` (the inverse of ``lengthscale``)."""
+        if self.max_lengthscale is None:
+            return inverse_softplus(value)
+        if bool((value >= self.max_lengthscale).any()):
+            raise ValueError(f"lengthscales must be below max_lengthscale ({self.max_lengthscale})")
+        return th.logit(value / self.max_lengthscale)
 
     @property
     def outputscale(self) -> th.Tensor:
@@ -120,7 +143,7 @@ class Kernel(nn.Module, ABC):
         """
         if lengthscale is not None:
             value = th.as_tensor(lengthscale, dtype=self.raw_lengthscale.dtype, device=self.raw_lengthscale.device)
-            self.raw_lengthscale.copy_(inverse_softplus(value).expand_as(self.raw_lengthscale))
+            self.raw_lengthscale.copy_(self._raw_lengthscale(value).expand_as(self.raw_lengthscale))
         if outputscale is not None:
             value = th.as_tensor(outputscale, dtype=self.raw_outputscale.dtype, device=self.raw_outputscale.device)
             self.raw_outputscale.copy_(inverse_softplus(value).expand_as(self.raw_outputscale))
@@ -184,14 +207,14 @@ class Matern52Kernel(Kernel):
 KERNELS: dict[str, type[Kernel]] = {"rbf": RBFKernel, "matern52": Matern52Kernel}
 
 
-def make_kernel(name: str, input_dim: int, batch_shape: tuple[int, ...] = (), **kwargs: float) -> Kernel:
+def make_kernel(name: str, input_dim: int, batch_shape: tuple[int, ...] = (), **kwargs: float | None) -> Kernel:
     """
     Build a kernel by name.
 
     :param name: ``"rbf"`` or ``"matern52"``
     :param input_dim: number of input features
     :param batch_shape: batch of independent kernels
-    :param kwargs: ``lengthscale`` and ``outputscale`` initial values
+    :param kwargs: ``lengthscale`` and ``outputscale`` initial values, ``max_lengthscale``
     """
     if name not in KERNELS:
         raise ValueError(f"Unknown kernel {name!r}; choose one of {sorted(KERNELS)}")

@@ -86,6 +86,7 @@ class VariationalGPHead(nn.Module):
     :param noise: initial noise variance
     :param min_noise: floor added to the noise variance
     :param jitter: constant added to the diagonal of ``K_zz`` (more is added only if a factorisation fails)
+    :param max_lengthscale: upper bound on the lengthscales, ``None`` for none (``Kernel``)
     """
 
     initialized: th.Tensor
@@ -101,6 +102,7 @@ class VariationalGPHead(nn.Module):
         noise: float = 0.1,
         min_noise: float = 1e-6,
         jitter: float = 1e-6,
+        max_lengthscale: float | None = None,
     ) -> None:
         super().__init__()
         if n_inducing < 1:
@@ -112,7 +114,9 @@ class VariationalGPHead(nn.Module):
         self.n_inducing = n_inducing
         self.min_noise = min_noise
         self.jitter = jitter
-        self.kernel = make_kernel(kernel, input_dim, (n_outputs,), lengthscale=lengthscale, outputscale=outputscale)
+        self.kernel = make_kernel(
+            kernel, input_dim, (n_outputs,), lengthscale=lengthscale, outputscale=outputscale, max_lengthscale=max_lengthscale
+        )
         self.raw_noise = nn.Parameter(inverse_softplus(th.full((n_outputs,), noise - min_noise)))
         # Placeholder positions until ``initialize_inducing`` sees data; the prior prediction does not depend on them.
         self.inducing_points = nn.Parameter(th.linspace(-1.0, 1.0, n_inducing)[:, None].repeat(n_outputs, 1, input_dim))
@@ -409,6 +413,7 @@ class SVGPDynamics(DynamicsModel):
     :param variational: ``"closed_form"``: ``q(v)`` is set to its ELBO optimum around every fit (Titsias, 2009)
         and the gradient steps train the kernel, the inducing points and the noise only; ``"gradient"``: ``q(v)``
         is trained with them by Adam (the minibatch SVGP of Hensman et al., 2013)
+    :param max_lengthscale: upper bound on the lengthscales (normalised input units), ``None`` for none
     """
 
     def __init__(
@@ -427,6 +432,7 @@ class SVGPDynamics(DynamicsModel):
         min_noise: float = 1e-6,
         jitter: float = 1e-6,
         variational: Literal["closed_form", "gradient"] = "closed_form",
+        max_lengthscale: float | None = None,
     ) -> None:
         super().__init__(observation_space, action_space, learning_rate)
         if batch_size < 1:
@@ -445,6 +451,7 @@ class SVGPDynamics(DynamicsModel):
             noise=noise,
             min_noise=min_noise,
             jitter=jitter,
+            max_lengthscale=max_lengthscale,
         )
         self.head.train_variational_parameters(variational == "gradient")
         self._build_optimizer()  # also switches to eval mode: deterministic predictions until ``fit``
