@@ -22,7 +22,10 @@ NAMES = ["x", "y", "vx", "vy", "ax", "ay"]
 
 
 def linear_fit(env_id: str, steps: int, seed: int) -> list[str]:
-    """R^2 of a least-squares linear model of s' - s on (s, a, 1), under uniformly random actions."""
+    """
+    R^2 of a least-squares linear model of s' - s on (s, a, 1), under uniformly random actions, and how its
+    residuals are spread: a few large ones (contacts with the walls) against small ones everywhere (free motion).
+    """
     env = gym.make(env_id)
     rng = np.random.default_rng(seed)
     obs, _ = env.reset(seed=seed)
@@ -38,8 +41,15 @@ def linear_fit(env_id: str, steps: int, seed: int) -> list[str]:
     lines = []
     for j, name in enumerate(["dx", "dy", "dvx", "dvy"]):
         coef, *_ = np.linalg.lstsq(design, deltas[:, j], rcond=None)
-        r2 = 1.0 - np.mean((deltas[:, j] - design @ coef) ** 2) / deltas[:, j].var()
-        lines.append(f"{name}: linear R^2 {r2:.3f}")
+        residual = deltas[:, j] - design @ coef
+        r2 = 1.0 - np.mean(residual**2) / deltas[:, j].var()
+        squares = np.sort(residual**2)[::-1]
+        top_share = squares[: max(len(squares) // 10, 1)].sum() / squares.sum()
+        median_ratio = np.median(np.abs(residual)) / deltas[:, j].std()
+        lines.append(
+            f"{name}: linear R^2 {r2:.3f}; the largest 10% of the residuals carry {top_share:.0%} of their squares; "
+            f"median |residual| {median_ratio:.3f} std"
+        )
     return lines
 
 
