@@ -1,10 +1,12 @@
 """
 What BAE GP's SVGP has learned about a maze after some real steps: the lengthscale of each input for each output,
 the outputscales and the noise variances (normalised units), and how well a linear model of (s, a) predicts
-each state change under random actions.
+each state change under random actions. Any other env works too (without the linear model where the actions
+are discrete), e.g. to see whether a bound on the lengthscales would bind there.
 
     python docs/results/medium_maze/gp_hyperparameters.py --steps 800
     python docs/results/medium_maze/gp_hyperparameters.py --steps 800 --method-kwargs '{"dynamics_kwargs": {"n_inducing": 60}}'
+    python docs/results/medium_maze/gp_hyperparameters.py --env sb3_bae/Unichain100-v0 --steps 200
 """
 
 import argparse
@@ -68,12 +70,15 @@ def main() -> None:
     model.learn(args.steps)
     head = model.dynamics.head
     print(f"{args.env}, BAE GP seed {args.seed}, after {args.steps} real steps, {args.method_kwargs or 'default settings'}")
-    print("lengthscales (normalised inputs): rows dx dy dvx dvy; columns " + " ".join(NAMES))
+    maze = head.n_outputs == 4 and head.input_dim == 6
+    rows = "dx dy dvx dvy; columns " + " ".join(NAMES) if maze else "one per state dimension; columns [s, enc(a)]"
+    print("lengthscales (normalised inputs): rows " + rows)
     print(head.kernel.lengthscale.detach().reshape(head.n_outputs, -1).numpy())
     print("outputscales", head.kernel.outputscale.detach().reshape(-1).numpy())
     print("noise variances", head.noise.detach().numpy())
     print("input std of the data (env units)", model.dynamics.input_normalizer.std.numpy())
-    print("under random actions, 3000 steps:", "; ".join(linear_fit(args.env, 3000, args.seed)))
+    if maze:
+        print("under random actions, 3000 steps:", "; ".join(linear_fit(args.env, 3000, args.seed)))
 
 
 if __name__ == "__main__":
