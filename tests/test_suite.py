@@ -227,7 +227,9 @@ def test_sigkill_of_the_suite_stops_its_workers(tmp_path):
         assert all(_alive(pid) for pid in workers)
         driver.send_signal(signal.SIGKILL)
         driver.wait(timeout=10)
-        deadline = time.monotonic() + 5
+        # Without the watchdog they would run for hours; on a loaded machine a worker may still be importing torch
+        # when the driver dies, and it exits only once its watchdog starts, hence a generous deadline
+        deadline = time.monotonic() + 60
         while any(_alive(pid) for pid in workers) and time.monotonic() < deadline:
             time.sleep(0.1)
         assert not any(_alive(pid) for pid in workers), "pool workers outlived the killed suite"
