@@ -101,8 +101,6 @@ class Kernel(nn.Module, ABC):
             raise ValueError(f"input_dim must be positive, got {input_dim}")
         if lengthscale <= 0 or outputscale <= 0:
             raise ValueError(f"lengthscale and outputscale must be positive, got {lengthscale}, {outputscale}")
-        if max_lengthscale is not None and not lengthscale < max_lengthscale:
-            raise ValueError(f"lengthscale ({lengthscale}) must be below max_lengthscale ({max_lengthscale})")
         self.input_dim = input_dim
         self.batch_shape = tuple(batch_shape)
         self.max_lengthscale = max_lengthscale
@@ -123,7 +121,7 @@ class Kernel(nn.Module, ABC):
         if self.max_lengthscale is None:
             return inverse_softplus(value)
         if bool((value >= self.max_lengthscale).any()):
-            raise ValueError(f"lengthscales must be below max_lengthscale ({self.max_lengthscale})")
+            raise ValueError(f"lengthscales must be below max_lengthscale ({self.max_lengthscale}), got {value.max():g}")
         return th.logit(value / self.max_lengthscale)
 
     @property
