@@ -185,12 +185,19 @@ class Kernel(nn.Module, ABC):
     def profile(self, sq_dist: th.Tensor) -> th.Tensor:
         """The correlation ``g`` as a function of the squared scaled distance ``r^2``."""
 
+    @abstractmethod
+    def profile_derivative(self, sq_dist: th.Tensor, profile: th.Tensor) -> th.Tensor:
+        """``dg / d(r^2)`` at ``sq_dist``, given ``profile = g(sq_dist)`` (for hand-written gradients)."""
+
 
 class RBFKernel(Kernel):
     """ARD squared-exponential kernel ``outputscale * exp(-r^2 / 2)``, the paper's choice (appendix C.1.1)."""
 
     def profile(self, sq_dist: th.Tensor) -> th.Tensor:
         return th.exp(-0.5 * sq_dist)
+
+    def profile_derivative(self, sq_dist: th.Tensor, profile: th.Tensor) -> th.Tensor:
+        return -0.5 * profile
 
 
 class Matern52Kernel(Kernel):
@@ -200,6 +207,11 @@ class Matern52Kernel(Kernel):
         # The clamp keeps the gradient of sqrt finite at r = 0, where the kernel's own derivative is zero.
         r = math.sqrt(5.0) * sq_dist.clamp_min(1e-30).sqrt()
         return (1.0 + r + r.pow(2) / 3.0) * th.exp(-r)
+
+    def profile_derivative(self, sq_dist: th.Tensor, profile: th.Tensor) -> th.Tensor:
+        # d/d(r^2) of (1 + s + s^2 / 3) exp(-s) with s = sqrt(5 r^2): -(5 / 6) (1 + s) exp(-s), finite at r = 0.
+        r = math.sqrt(5.0) * sq_dist.clamp_min(0.0).sqrt()
+        return -(5.0 / 6.0) * (1.0 + r) * th.exp(-r)
 
 
 KERNELS: dict[str, type[Kernel]] = {"rbf": RBFKernel, "matern52": Matern52Kernel}

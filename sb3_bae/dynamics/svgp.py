@@ -15,6 +15,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from sb3_bae.dynamics.base import DynamicsModel
+from sb3_bae.dynamics.collapsed import collapsed_bound
 from sb3_bae.dynamics.kernels import cholesky_with_jitter, inverse_softplus, make_kernel
 
 __all__ = ["SVGPDynamics", "VariationalGPHead", "check_variational", "fit_variational_head", "kmeans"]
@@ -320,6 +321,31 @@ class VariationalGPHead(nn.Module):
         """Negative ELBO summed over outputs and divided by ``n_data`` (a per-point scale for Adam)."""
         return -self.elbo(inputs, targets, n_data, beta).sum() / n_data
 
+    def collapsed_elbo(self, inputs: th.Tensor, targets: th.Tensor, beta: float = 1.0) -> th.Tensor:
+        """
+        The full-data ELBO at the ``q(v)`` that ``set_optimal_variational_distribution`` would set, per output,
+        as a function of the kernel, inducing points and noise only (Titsias' collapsed bound, with the noise
+        ``beta sigma^2`` and the constant that the KL weight ``beta`` adds), without setting ``q(v)``. Its gradient
+        is the ELBO's gradient with ``q(v)`` held at that optimum, computed in closed form (``collapsed_bound``).
+
+        :param inputs: all inputs ``(n, input_dim)``
+        :param targets: all targets ``(n, n_outputs)``
+        :param beta: weight of the KL term, positive
+        :return: ``(n_outputs,)``
+        """
+        if beta <= 0:
+            raise ValueError(f"The collapsed bound needs beta > 0, got {beta}")
+        noise = self.noise
+        scaled_noise = beta * noise
+        targets = targets.detach().mT.to(self.inducing_points)
+        bound = collapsed_bound(self.kernel, self.inducing_points, inputs, scaled_noise, targets, self.jitter)
+        if beta == 1.0:
+            return bound
+        # E_q[log N(y | f, sigma^2)] = beta E_q[log N(y | f, beta sigma^2)] + this, per point.
+        n = inputs.shape[0]
+        log_two_pi = math.log(2.0 * math.pi)
+        return beta * bound + 0.5 * n * (beta * (log_two_pi + scaled_noise.log()) - (log_two_pi + noise.log()))
+
 
 def fit_variational_head(
     head: VariationalGPHead,
@@ -331,6 +357,7 @@ def fit_variational_head(
     batch_size: int,
     beta: float = 1.0,
     closed_form: bool = False,
+    collapsed: bool = False,
 ) -> float:
     """
     Adam steps on the minibatch ELBO of a variational head on top of ``features`` (end to end when
@@ -350,9 +377,14 @@ def fit_variational_head(
     :param batch_size: minibatch size (the whole dataset when smaller)
     :param beta: weight of the KL term
     :param closed_form: set ``q(v)`` in closed form at every step instead of training it
+    :param collapsed: with ``closed_form`` and all the data in one batch, step on the collapsed bound
+        (``VariationalGPHead.collapsed_elbo``) instead: the same gradient, without autograd through the
+        factorisations, and ``q(v)`` is set once, after the last step. Only for deterministic ``features``: the
+        closed-form ``q(v)`` is computed on the features in eval mode, the bound on them in training mode.
     :return: mean loss over the steps
     """
     n = inputs.shape[0]
+    on_bound = collapsed and closed_form and n <= batch_size
 
     def set_optimal_q() -> None:
         # For the features predictions will use: a network's eval mode (no dropout).
@@ -364,21 +396,24 @@ def fit_variational_head(
         if was_training:
             features.train()  # type: ignore[union-attr]
 
-    if closed_form:
+    if closed_form and (n_steps == 0 or not on_bound):
         set_optimal_q()
     if n_steps == 0:
         with th.no_grad():
             return float(head.loss(features(inputs), targets, n, beta))
     total = 0.0
     for step in range(n_steps):
-        if closed_form and step > 0:
-            set_optimal_q()
-        if n > batch_size:
-            index = th.randperm(n, device=inputs.device)[:batch_size]
-            batch_inputs, batch_targets = inputs[index], targets[index]
+        if on_bound:
+            loss = -head.collapsed_elbo(features(inputs), targets, beta).sum() / n
         else:
-            batch_inputs, batch_targets = inputs, targets
-        loss = head.loss(features(batch_inputs), batch_targets, n, beta)
+            if closed_form and step > 0:
+                set_optimal_q()
+            if n > batch_size:
+                index = th.randperm(n, device=inputs.device)[:batch_size]
+                batch_inputs, batch_targets = inputs[index], targets[index]
+            else:
+                batch_inputs, batch_targets = inputs, targets
+            loss = head.loss(features(batch_inputs), batch_targets, n, beta)
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
@@ -414,6 +449,10 @@ class SVGPDynamics(DynamicsModel):
         and the gradient steps train the kernel, the inducing points and the noise only; ``"gradient"``: ``q(v)``
         is trained with them by Adam (the minibatch SVGP of Hensman et al., 2013)
     :param max_lengthscale: upper bound on the lengthscales (normalised input units), ``None`` for none
+    :param collapsed_fit: with ``"closed_form"``, a fit on at most ``batch_size`` transitions steps on Titsias'
+        collapsed bound with its closed-form gradient (``VariationalGPHead.collapsed_elbo``): the gradient of the
+        ELBO at the optimal ``q(v)``, in float64 and several times cheaper than autograd; False: autograd through
+        the float32 ELBO at that ``q(v)``, mathematically the same step (results before this option used it)
     """
 
     def __init__(
@@ -433,6 +472,7 @@ class SVGPDynamics(DynamicsModel):
         jitter: float = 1e-6,
         variational: Literal["closed_form", "gradient"] = "closed_form",
         max_lengthscale: float | None = None,
+        collapsed_fit: bool = True,
     ) -> None:
         super().__init__(observation_space, action_space, learning_rate)
         if batch_size < 1:
@@ -441,6 +481,7 @@ class SVGPDynamics(DynamicsModel):
         self.batch_size = batch_size
         self.beta = beta
         self.variational = variational
+        self.collapsed_fit = collapsed_fit
         self.head = VariationalGPHead(
             self.input_dim,
             self.obs_dim,
@@ -462,7 +503,16 @@ class SVGPDynamics(DynamicsModel):
         assert self.optimizer is not None
         closed_form = self.variational == "closed_form"
         return fit_variational_head(
-            self.head, nn.Identity(), self.optimizer, inputs, targets, n_steps, self.batch_size, self.beta, closed_form
+            self.head,
+            nn.Identity(),
+            self.optimizer,
+            inputs,
+            targets,
+            n_steps,
+            self.batch_size,
+            self.beta,
+            closed_form,
+            collapsed=self.collapsed_fit,
         )
 
     def _frozen_contexts(self) -> list[AbstractContextManager]:
