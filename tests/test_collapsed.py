@@ -2,16 +2,22 @@
 
 import pytest
 import torch as th
+from conftest import gap_dataset
 from torch import nn
 
+from sb3_bae.dynamics import make_dynamics
 from sb3_bae.dynamics.collapsed import collapsed_bound
 from sb3_bae.dynamics.svgp import VariationalGPHead, fit_variational_head
 
 
-def random_problem(kernel: str, seed: int = 0, n: int = 17, input_dim: int = 3, n_outputs: int = 2):
+def random_problem(
+    kernel: str, seed: int = 0, n: int = 17, input_dim: int = 3, n_outputs: int = 2, max_lengthscale: float | None = None
+):
     """A float64 head with perturbed inducing points and lengthscales, and inputs that require a gradient."""
     generator = th.Generator().manual_seed(seed)
-    head = VariationalGPHead(input_dim, n_outputs, n_inducing=6, kernel=kernel, noise=0.2).double()
+    head = VariationalGPHead(
+        input_dim, n_outputs, n_inducing=6, kernel=kernel, noise=0.2, lengthscale=0.9, max_lengthscale=max_lengthscale
+    ).double()
     x = th.randn(n, input_dim, generator=generator, dtype=th.float64)
     y = th.randn(n, n_outputs, generator=generator, dtype=th.float64)
 
@@ -31,9 +37,12 @@ def differentiated(head: VariationalGPHead, x: th.Tensor) -> list[th.Tensor]:
 
 @pytest.mark.parametrize("kernel", ["rbf", "matern52"])
 @pytest.mark.parametrize("beta", [1.0, 0.4])
-def test_collapsed_elbo_and_its_gradient_are_the_elbo_at_the_optimal_q(kernel: str, beta: float) -> None:
+@pytest.mark.parametrize("max_lengthscale", [None, 2.0])
+def test_collapsed_elbo_and_its_gradient_are_the_elbo_at_the_optimal_q(
+    kernel: str, beta: float, max_lengthscale: float | None
+) -> None:
     # Envelope theorem: at the closed-form q, the ELBO's gradient with q held fixed is the collapsed bound's.
-    head, x, y = random_problem(kernel)
+    head, x, y = random_problem(kernel, max_lengthscale=max_lengthscale)
     head.set_optimal_variational_distribution(x, y, beta)
     head.train_variational_parameters(False)
     elbo = head.elbo(x, y, x.shape[0], beta)
@@ -71,21 +80,51 @@ def test_collapsed_bound_matches_finite_differences_in_the_inputs() -> None:
     th.testing.assert_close((grad * direction).sum(), numeric, rtol=1e-6, atol=1e-8)
 
 
-def _fitted(collapsed: bool, n: int, batch_size: int, n_steps: int = 6) -> tuple[VariationalGPHead, float]:
+def test_float32_head_gets_float32_gradients_close_to_the_float64_ones() -> None:
+    head, x, y = random_problem("rbf")
+    single = VariationalGPHead(3, 2, n_inducing=6, noise=0.2)
+    single.load_state_dict(head.state_dict())  # cast to float32
+    x32 = x.detach().float().requires_grad_()
+    params64, params32 = differentiated(head, x), differentiated(single, x32)
+    grads64 = th.autograd.grad(head.collapsed_elbo(x, y).sum(), params64)
+    bound32 = single.collapsed_elbo(x32, y.float())
+    assert bound32.dtype == th.float32
+    for g32, g64 in zip(th.autograd.grad(bound32.sum(), params32), grads64, strict=True):
+        assert g32.dtype == th.float32
+        th.testing.assert_close(g32.double(), g64, rtol=1e-4, atol=1e-5)
+
+
+def test_no_grad_gives_the_same_bound_and_second_derivatives_raise() -> None:
+    head, x, y = random_problem("rbf")
+    bound = head.collapsed_elbo(x, y)
+    with th.no_grad():
+        th.testing.assert_close(head.collapsed_elbo(x, y), bound.detach(), rtol=0, atol=0)
+    (grad,) = th.autograd.grad(bound.sum(), [x], create_graph=True)
+    with pytest.raises(RuntimeError):
+        grad.pow(2).sum().backward()
+    with pytest.raises(ValueError, match="targets"):
+        collapsed_bound(head.kernel, head.inducing_points, x, head.noise, y.mT.clone().requires_grad_())
+
+
+def _fitted(collapsed: bool, n: int, batch_size: int, n_steps: int = 6, beta: float = 1.0):
     head, x, y = random_problem("rbf", seed=1, n=n)
     head.train_variational_parameters(False)
     optimizer = th.optim.Adam([p for p in head.parameters() if p.requires_grad], lr=0.05)
     th.manual_seed(0)  # the minibatches
     loss = fit_variational_head(
-        head, nn.Identity(), optimizer, x.detach(), y, n_steps, batch_size, closed_form=True, collapsed=collapsed
+        head, nn.Identity(), optimizer, x.detach(), y, n_steps, batch_size, beta, closed_form=True, collapsed=collapsed
     )
     return head, loss
 
 
-@pytest.mark.parametrize("n, batch_size", [(17, 256), (40, 16)])
-def test_collapsed_fit_takes_the_steps_of_the_closed_form_fit(n: int, batch_size: int) -> None:
-    # All the data in one batch: the same steps up to round-off; minibatches: the collapsed option does not apply.
-    (fast, fast_loss), (reference, reference_loss) = _fitted(True, n, batch_size), _fitted(False, n, batch_size)
+@pytest.mark.parametrize(
+    "n, batch_size, n_steps, beta", [(17, 256, 6, 1.0), (17, 256, 6, 0.4), (17, 256, 0, 1.0), (40, 16, 6, 1.0)]
+)
+def test_collapsed_fit_takes_the_steps_of_the_closed_form_fit(n: int, batch_size: int, n_steps: int, beta: float) -> None:
+    # All the data in one batch: the same steps up to round-off, q set at the end; minibatches (the last case):
+    # the collapsed option does not apply, and the fit is the closed-form one.
+    fast, fast_loss = _fitted(True, n, batch_size, n_steps, beta)
+    reference, reference_loss = _fitted(False, n, batch_size, n_steps, beta)
     assert fast_loss == pytest.approx(reference_loss, rel=1e-9)
     for (name, got), want in zip(fast.state_dict().items(), reference.state_dict().values(), strict=True):
         th.testing.assert_close(got, want, rtol=1e-7, atol=1e-9, msg=name)
@@ -95,3 +134,27 @@ def test_collapsed_elbo_rejects_a_non_positive_beta() -> None:
     head, x, y = random_problem("rbf")
     with pytest.raises(ValueError, match="beta"):
         head.collapsed_elbo(x, y, beta=0.0)
+
+
+@pytest.mark.parametrize("collapsed_fit", [True, False])
+def test_svgp_dynamics_steps_on_the_collapsed_bound_only_when_asked_and_the_data_fit_one_batch(
+    collapsed_fit: bool, line_spaces, gap_data, monkeypatch
+) -> None:
+    calls = []
+    original = VariationalGPHead.collapsed_elbo
+
+    def counting(self, *args, **kwargs):
+        calls.append(args[0].shape[0])
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(VariationalGPHead, "collapsed_elbo", counting)
+    model = make_dynamics("svgp", *line_spaces, collapsed_fit=collapsed_fit, batch_size=64)
+    dataset = gap_dataset(model, gap_data)
+    n = len(dataset)
+    assert n > 4
+    model.fit(dataset, 3)
+    assert len(calls) == (3 if collapsed_fit and n <= 64 else 0)
+    small = make_dynamics("svgp", *line_spaces, collapsed_fit=collapsed_fit, batch_size=n - 1)
+    calls.clear()
+    small.fit(dataset, 3)
+    assert calls == []

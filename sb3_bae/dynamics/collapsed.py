@@ -27,7 +27,7 @@ With ``L = chol(K_uu)``, ``A = L^{-1} K_uf``, ``B = I + A A^T / tau``, ``L_B = c
 import math
 
 import torch as th
-from torch.autograd.function import FunctionCtx
+from torch.autograd.function import FunctionCtx, once_differentiable
 
 from sb3_bae.dynamics.kernels import Kernel, cholesky_with_jitter
 
@@ -40,6 +40,7 @@ class _CollapsedBound(th.autograd.Function):
         ctx: FunctionCtx,
         kernel: Kernel,
         jitter: float,
+        with_gradient: bool,
         lengthscale: th.Tensor,
         outputscale: th.Tensor,
         inducing: th.Tensor,
@@ -48,8 +49,9 @@ class _CollapsedBound(th.autograd.Function):
         targets: th.Tensor,
     ) -> th.Tensor:
         # float64 throughout: B's condition number grows with n / tau, and K_uu is factorised with tiny jitter.
-        dtype = inputs.dtype
-        ctx.lengthscale_shape, ctx.inputs_shape = lengthscale.shape, inputs.shape  # type: ignore[attr-defined]
+        differentiable = (lengthscale, outputscale, inducing, inputs, noise)
+        ctx.shapes = [t.shape for t in differentiable]  # type: ignore[attr-defined]
+        out_dtype = th.promote_types(th.promote_types(lengthscale.dtype, inducing.dtype), inputs.dtype)
         lengthscale, outputscale, inducing, inputs, noise, targets = (
             t.double() for t in (lengthscale, outputscale, inducing, inputs, noise, targets)
         )
@@ -84,8 +86,8 @@ class _CollapsedBound(th.autograd.Function):
             + 0.5 * c_sq
             - 0.5 * (trace_k_ff - trace_q) / noise
         )
-        if not any(ctx.needs_input_grad):
-            return bound.to(dtype)
+        if not with_gradient:
+            return bound.to(out_dtype)
 
         # The bound's gradient with respect to K_uu, K_uf, tr K_ff and tau (module docstring) ...
         e = th.linalg.solve_triangular(inner_factor.mT, c, upper=True)
@@ -112,24 +114,18 @@ class _CollapsedBound(th.autograd.Function):
             grad_columns[..., n_inducing:, :] / lengthscale,
             grad_noise,
         )
-        ctx.save_for_backward(*(g.to(dtype) for g in grads))
-        return bound.to(dtype)
+        ctx.save_for_backward(*(g.to(t.dtype) for g, t in zip(grads, differentiable, strict=True)))
+        return bound.to(out_dtype)
 
     @staticmethod
+    @once_differentiable  # the saved gradients carry no history: a second derivative would be silently wrong
     def backward(ctx: FunctionCtx, grad_bound: th.Tensor):  # type: ignore[override]
-        grad_lengthscale, grad_outputscale, grad_inducing, grad_inputs, grad_noise = ctx.saved_tensors  # type: ignore[attr-defined]
-        g = grad_bound[..., None, None]
-        # Per output until weighted by its own incoming gradient, then summed over outputs that share a tensor.
-        return (
-            None,
-            None,
-            (g * grad_lengthscale).sum_to_size(ctx.lengthscale_shape),  # type: ignore[attr-defined]
-            grad_bound * grad_outputscale,
-            g * grad_inducing,
-            (g * grad_inputs).sum_to_size(ctx.inputs_shape) if ctx.needs_input_grad[5] else None,  # type: ignore[attr-defined]
-            grad_bound * grad_noise,
-            None,
-        )
+        grads = []
+        for grad, shape, needed in zip(ctx.saved_tensors, ctx.shapes, ctx.needs_input_grad[3:8], strict=True):  # type: ignore[attr-defined]
+            # Per output until weighted by its own incoming gradient, then summed over outputs sharing a tensor.
+            weight = grad_bound.reshape(grad_bound.shape + (1,) * (grad.dim() - grad_bound.dim()))
+            grads.append((weight * grad).sum_to_size(shape) if needed else None)
+        return (None, None, None, *grads, None)
 
 
 def collapsed_bound(
@@ -144,8 +140,13 @@ def collapsed_bound(
     :param inducing: inducing points ``(..., m, input_dim)``
     :param inputs: inputs ``(n, input_dim)`` or ``(..., n, input_dim)``
     :param noise: noise variances ``tau``, ``(...)``
-    :param targets: ``(..., n)``
+    :param targets: ``(..., n)``, not differentiated (an error if they require a gradient)
     :param jitter: added to the diagonal of ``K_uu``
-    :return: the bound, ``(...)``
+    :return: the bound, ``(...)``, once differentiable
     """
-    return _CollapsedBound.apply(kernel, jitter, kernel.lengthscale, kernel.outputscale, inducing, inputs, noise, targets)
+    if targets.requires_grad:
+        raise ValueError("collapsed_bound does not differentiate the targets; pass targets.detach()")
+    # Under torch.no_grad() the forward pass skips the gradient (needs_input_grad only reflects requires_grad).
+    lengthscale, outputscale = kernel.lengthscale, kernel.outputscale
+    with_gradient = th.is_grad_enabled() and any(t.requires_grad for t in (lengthscale, outputscale, inducing, inputs, noise))
+    return _CollapsedBound.apply(kernel, jitter, with_gradient, lengthscale, outputscale, inducing, inputs, noise, targets)
