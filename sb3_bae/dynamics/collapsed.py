@@ -29,7 +29,7 @@ import math
 import torch as th
 from torch.autograd.function import FunctionCtx, once_differentiable
 
-from sb3_bae.dynamics.kernels import Kernel, cholesky_with_jitter
+from sb3_bae.dynamics.kernels import Kernel, cholesky_with_jitter, squared_distances
 
 __all__ = ["collapsed_bound"]
 
@@ -61,8 +61,7 @@ class _CollapsedBound(th.autograd.Function):
         # K_uu and K_uf in one evaluation: the inducing points against [inducing points; inputs].
         rows = inducing / lengthscale
         columns = th.cat([rows, (inputs / lengthscale).expand(*rows.shape[:-2], n, -1)], dim=-2)
-        sq_dist = rows.pow(2).sum(-1, keepdim=True) + columns.pow(2).sum(-1).unsqueeze(-2) - 2.0 * rows @ columns.mT
-        sq_dist = sq_dist.clamp_min(0.0)
+        sq_dist = squared_distances(rows, columns)
         profile = kernel.profile(sq_dist)
         k_uu = scale * profile[..., :n_inducing] + jitter * eye
         k_uf, trace_k_ff = scale * profile[..., n_inducing:], n * outputscale

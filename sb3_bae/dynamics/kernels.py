@@ -23,6 +23,7 @@ __all__ = [
     "cholesky_with_jitter",
     "inverse_softplus",
     "make_kernel",
+    "squared_distances",
 ]
 
 # Jitter levels tried in turn, relative to the mean diagonal of the matrix.
@@ -38,6 +39,18 @@ def inverse_softplus(value: th.Tensor | float) -> th.Tensor:
     value = th.as_tensor(value, dtype=th.get_default_dtype()) if not isinstance(value, th.Tensor) else value
     # log(exp(x) - 1) = x + log(1 - exp(-x)), exact for large x too.
     return value + th.log(-th.expm1(-value))
+
+
+def squared_distances(a: th.Tensor, b: th.Tensor) -> th.Tensor:
+    """
+    Pairwise squared Euclidean distances ``|a_i - b_j|^2``, non-negative.
+
+    :param a: ``(..., n1, d)``
+    :param b: ``(..., n2, d)``
+    :return: ``(..., n1, n2)``
+    """
+    # |a|^2 + |b|^2 - 2 a.b: a matrix product instead of an (n1, n2, d) difference tensor.
+    return (a.pow(2).sum(-1, keepdim=True) + b.pow(2).sum(-1).unsqueeze(-2) - 2.0 * a @ b.mT).clamp_min(0.0)
 
 
 def cholesky_with_jitter(matrix: th.Tensor, jitters: tuple[float, ...] = DEFAULT_JITTERS) -> th.Tensor:
@@ -155,11 +168,7 @@ class Kernel(nn.Module, ABC):
         :return: ``(*batch, n1, n2)``, non-negative
         """
         lengthscale = self.lengthscale
-        a = x1 / lengthscale
-        b = x2 / lengthscale
-        # |a|^2 + |b|^2 - 2 a.b: a matrix product instead of an (n1, n2, d) difference tensor.
-        sq = a.pow(2).sum(-1, keepdim=True) + b.pow(2).sum(-1).unsqueeze(-2) - 2.0 * a @ b.mT
-        return sq.clamp_min(0.0)
+        return squared_distances(x1 / lengthscale, x2 / lengthscale)
 
     def forward(self, x1: th.Tensor, x2: th.Tensor) -> th.Tensor:
         """
