@@ -13,6 +13,7 @@ from sb3_bae.exploration.information_gain import (
     gaussian_kl_divergence,
     jensen_renyi_divergence,
     mixture_information,
+    moment_matched_information,
     pairwise_distance_information,
 )
 
@@ -224,6 +225,34 @@ def test_pairwise_information_zero_for_identical_members_log_m_far_apart():
         th.testing.assert_close(identical, th.zeros(2), atol=1e-6, rtol=0)
         far = mixture_information(mean + 1e3 * th.arange(6.0).view(6, 1, 1), var.expand(6, 2, 2), measure)
         th.testing.assert_close(far, th.full((2,), math.log(6)), atol=1e-5, rtol=0)
+
+
+def test_moment_matched_information_closed_form_and_properties():
+    # Two members, one output: Var of the means = ((m1 - m2) / 2)^2, mean variance = (v1 + v2) / 2.
+    m1, m2, v1, v2 = 0.3, 1.1, 0.2, 0.6
+    means = th.tensor([[[m1]], [[m2]]], dtype=th.float64)
+    variances = th.tensor([[[v1]], [[v2]]], dtype=th.float64)
+    expected = 0.5 * math.log(1 + ((m1 - m2) / 2) ** 2 / ((v1 + v2) / 2))
+    assert moment_matched_information(means, variances).item() == pytest.approx(expected, rel=1e-12)
+    assert mixture_information(means, variances, "moment_matched").item() == pytest.approx(expected, rel=1e-12)
+    # Members that agree on the mean carry no information, whatever their variances (where the order-2
+    # divergence goes negative).
+    agree = moment_matched_information(th.zeros(10, 1, 2), th.logspace(-3, 1, 10).view(10, 1, 1).expand(10, 1, 2))
+    assert agree.item() == 0.0
+    # Not bounded by log M: far-apart members keep ranking transitions.
+    spread = th.arange(6.0).view(6, 1, 1)
+    near, far = (moment_matched_information(scale * spread, th.ones(6, 1, 1)) for scale in (1e2, 1e3))
+    assert far.item() > near.item() > math.log(6)
+    # Invariant to a rescaling of each output dimension, like eq. 3.
+    generator = th.Generator().manual_seed(4)
+    random_means = th.randn(5, 8, 3, generator=generator, dtype=th.float64)
+    random_variances = th.rand(5, 8, 3, generator=generator, dtype=th.float64) + 0.1
+    scale = th.tensor([0.1, 2.0, 30.0], dtype=th.float64)
+    th.testing.assert_close(
+        moment_matched_information(random_means * scale, random_variances * scale**2),
+        moment_matched_information(random_means, random_variances),
+    )
+    assert bool((moment_matched_information(random_means, random_variances) >= 0).all())
 
 
 def test_mixture_information_rejects_unknown_measures():

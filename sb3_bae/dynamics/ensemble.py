@@ -42,8 +42,9 @@ class EnsembleDynamics(DynamicsModel):
     :param log_var_bound_coef: weight of the penalty that keeps the learned bounds tight
     :param activation: hidden activation (module class); SiLU (swish) as in PETS and MAX
     :param information_measure: how the members' disagreement becomes an information gain, one of
-        ``MIXTURE_INFORMATION_MEASURES``: ``"jensen_renyi"`` (MAX, the paper), ``"pairwise_kl"`` or
-        ``"pairwise_bhattacharyya"`` (``sb3_bae.exploration.information_gain.mixture_information``)
+        ``MIXTURE_INFORMATION_MEASURES``: ``"jensen_renyi"`` (MAX, the paper), ``"pairwise_kl"``,
+        ``"pairwise_bhattacharyya"`` or ``"moment_matched"`` (the Gaussian gain of eq. 3 on the mixture's moments,
+        as the GP models compute it) (``sb3_bae.exploration.information_gain.mixture_information``)
     :param member_sampling: which member draws an imagined next state: ``"step"``, a uniformly chosen member at
         every step (the mixture, step by step); ``"trajectory"``, one member per imagined trajectory (row) for a
         whole ``frozen()`` block, as PETS' TS-inf, so that each trajectory follows one consistent model

@@ -13,11 +13,12 @@ __all__ = [
     "gaussian_kl_divergence",
     "jensen_renyi_divergence",
     "mixture_information",
+    "moment_matched_information",
     "pairwise_distance_information",
 ]
 
 #: The information measures of a Gaussian mixture's members that ``mixture_information`` computes.
-MIXTURE_INFORMATION_MEASURES = ("jensen_renyi", "pairwise_kl", "pairwise_bhattacharyya")
+MIXTURE_INFORMATION_MEASURES = ("jensen_renyi", "pairwise_kl", "pairwise_bhattacharyya", "moment_matched")
 
 
 def gaussian_information_gain(epistemic_var: th.Tensor, aleatoric_var: th.Tensor) -> th.Tensor:
@@ -99,6 +100,25 @@ def pairwise_distance_information(means: th.Tensor, variances: th.Tensor, distan
     return (-log_mean_affinity.mean(dim=0)).to(out_dtype)
 
 
+def moment_matched_information(means: th.Tensor, variances: th.Tensor) -> th.Tensor:
+    """
+    The information gain of the Gaussian that matches the moments of a uniform mixture: ``eq. 3`` with the
+    variance of the members' means as the epistemic variance and their mean variance as the aleatoric one
+    (law of total variance), ``1/2 sum_d log(1 + Var_i[mu_i,d] / E_i[var_i,d])``.
+
+    It is the formula the Gaussian-process models' gain uses, applied to the ensemble's first two moments: never
+    negative, zero for identical means whatever the variances (members that agree on the prediction and differ
+    only in their noise estimates carry no information about the mean dynamics), and, unlike the
+    pairwise-distance estimates, not bounded by ``log M``, so it keeps ranking transitions where the members are
+    far apart (an unvisited region against a wall the ensemble fits badly).
+
+    :param means: member means, shape ``(n_members, ..., obs_dim)``
+    :param variances: member variances, same shape
+    :return: value per transition, shape ``(...)``
+    """
+    return gaussian_information_gain(means.var(dim=0, unbiased=False), variances.mean(dim=0))
+
+
 def mixture_information(means: th.Tensor, variances: th.Tensor, measure: str = "jensen_renyi") -> th.Tensor:
     """
     The information measure ``measure`` (one of ``MIXTURE_INFORMATION_MEASURES``) of Gaussian mixture members.
@@ -106,7 +126,7 @@ def mixture_information(means: th.Tensor, variances: th.Tensor, measure: str = "
     :param means: member means, shape ``(n_members, ..., obs_dim)``
     :param variances: member variances, same shape
     :param measure: ``"jensen_renyi"`` (MAX, the paper), ``"pairwise_kl"`` or ``"pairwise_bhattacharyya"``
-        (``pairwise_distance_information``)
+        (``pairwise_distance_information``), ``"moment_matched"`` (``moment_matched_information``)
     :return: value per transition, shape ``(...)``
     """
     if measure == "jensen_renyi":
@@ -115,6 +135,8 @@ def mixture_information(means: th.Tensor, variances: th.Tensor, measure: str = "
         return pairwise_distance_information(means, variances, "kl")
     if measure == "pairwise_bhattacharyya":
         return pairwise_distance_information(means, variances, "bhattacharyya")
+    if measure == "moment_matched":
+        return moment_matched_information(means, variances)
     raise ValueError(f"measure must be one of {MIXTURE_INFORMATION_MEASURES}, got {measure!r}")
 
 
