@@ -214,6 +214,33 @@ def test_termination_stops_returns_and_restarts_trajectory():
     np.testing.assert_allclose(buffer.observations[3, 0], [0.0, 0.0])  # restarted from the real start state
 
 
+def test_stop_gain_ends_a_trajectory_after_its_first_unpredictable_transition():
+    horizon = 5
+    buffer, env = _scripted_buffer(1, horizon)
+    dynamics = ScriptedDynamics(env.observation_space, env.action_space, value=0.3, epistemic=0.0)
+
+    def unknown_from_half_on(inputs):  # the model knows the states below 0.5 only
+        mean = th.full((inputs.shape[0], 2), 0.3)
+        return mean, (inputs[:, :1] > 0.5).float().expand(-1, 2), th.full_like(mean, 1e-6)
+
+    dynamics._predict_normalized = unknown_from_half_on
+    model = BAEPPO("MlpPolicy", env, dynamics=dynamics, seed=0)
+    start, low, high = th.zeros(1, 2), th.full((2,), -10.0), th.full((2,), 10.0)
+    imagine(model.policy, dynamics, buffer, start, low, high, aleatoric=False)
+    unknown_gain = float(buffer.rewards[2, 0])
+    assert unknown_gain > 10 and buffer.rewards[3:, 0].min() == pytest.approx(unknown_gain)  # the planner's lure
+
+    imagine(model.policy, dynamics, buffer, start, low, high, aleatoric=False, stop_gain=1.0)
+    # 0 -> 0.3 -> 0.6: the step from 0.6 is unknown, rewarded once, and the trajectory restarts from the start.
+    np.testing.assert_allclose(buffer.observations[:, 0, 0], [0.0, 0.3, 0.6, 0.0, 0.3], atol=1e-6)
+    np.testing.assert_allclose(buffer.rewards[:, 0], [0.0, 0.0, unknown_gain, 0.0, 0.0], atol=1e-4)
+    np.testing.assert_array_equal(buffer.episode_starts[:, 0], [1.0, 0.0, 0.0, 1.0, 0.0])
+    with pytest.raises(ValueError, match="stop_gain"):
+        imagine(model.policy, dynamics, buffer, start, low, high, stop_gain=0.0)
+    with pytest.raises(ValueError, match="imagined_stop_gain"):
+        BAEPPO("MlpPolicy", env, imagined_stop_gain=-1.0)
+
+
 def test_huge_model_outputs_are_bounded_not_nan():
     env = gym.make("sb3_bae/Unichain-v0")
     broken = ScriptedDynamics(env.observation_space, env.action_space, value=1e30, epistemic=1e30)

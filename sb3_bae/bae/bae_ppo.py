@@ -122,6 +122,10 @@ class BAEPPO(PPO):
     :param imagined_sampling: ``"predictive"`` draws imagined next states from the posterior predictive;
         ``"epistemic"`` from the posterior of the latent dynamics only (no observation noise), so that noise on
         the observations does not make imagined trajectories diffuse like a random walk
+    :param imagined_stop_gain: an imagined trajectory ends (rewarded with the gain of its last transition, then
+        restarted from its start state) after a transition whose information gain exceeds this many nats, so
+        that the planner is rewarded for reaching where the model cannot predict, not for wandering among the
+        model's own inventions past it (``sb3_bae.bae.imagination.imagine``); ``None``: never
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     """
 
@@ -177,6 +181,7 @@ class BAEPPO(PPO):
         imagined_out_of_bounds: Literal["clip", "stay"] = "clip",
         imagined_reward_bound: float = 1e3,
         imagined_sampling: Literal["predictive", "epistemic"] = "predictive",
+        imagined_stop_gain: float | None = None,
         _init_setup_model: bool = True,
     ) -> None:
         if env is not None and not isinstance(env, str):
@@ -241,6 +246,8 @@ class BAEPPO(PPO):
             raise ValueError(f"imagined_out_of_bounds must be 'clip' or 'stay', got {imagined_out_of_bounds!r}")
         if imagined_sampling not in ("predictive", "epistemic"):
             raise ValueError(f"imagined_sampling must be 'predictive' or 'epistemic', got {imagined_sampling!r}")
+        if imagined_stop_gain is not None and not imagined_stop_gain > 0:
+            raise ValueError(f"imagined_stop_gain must be positive or None, got {imagined_stop_gain!r}")
         if dynamics_kwargs is not None and not isinstance(dynamics_kwargs, dict):
             raise ValueError(f"dynamics_kwargs must be a dict or None, got {type(dynamics_kwargs).__name__}")
         if not isinstance(dynamics, (str, DynamicsModel)):
@@ -267,6 +274,7 @@ class BAEPPO(PPO):
         self.imagined_out_of_bounds = imagined_out_of_bounds
         self.imagined_reward_bound = float(imagined_reward_bound)
         self.imagined_sampling = imagined_sampling
+        self.imagined_stop_gain = None if imagined_stop_gain is None else float(imagined_stop_gain)
         self.transition_dataset: TransitionDataset | None = None
         # Cumulative wall-clock seconds of each planning phase, for experiments and logs.
         self.timings = {"fit": 0.0, "imagine": 0.0, "update": 0.0}
@@ -417,6 +425,7 @@ class BAEPPO(PPO):
             real_step=self.num_timesteps,
             aleatoric=self.imagined_sampling == "predictive",
             out_of_bounds=self.imagined_out_of_bounds,
+            stop_gain=self.imagined_stop_gain,
         )
         self._last_imagined_buffer = buffer
         return buffer, stats

@@ -104,6 +104,7 @@ def imagine(
     real_step: int = 0,
     aleatoric: bool = True,
     out_of_bounds: Literal["clip", "stay"] = "clip",
+    stop_gain: float | None = None,
 ) -> ImaginationStats:
     """
     Fill ``buffer`` with ``buffer.n_envs`` imagined trajectories of ``buffer.buffer_size`` steps.
@@ -135,10 +136,17 @@ def imagine(
         transition is still rewarded with its information gain). Clipping dimensions one by one can make a
         state that no real state resembles (e.g. off a curve that the observations lie on), where a model
         disagrees with itself at its maximum; staying keeps the imagined states among those the model knows
+    :param stop_gain: a transition whose information gain exceeds this many nats ends its trajectory, which is
+        rewarded with that gain and restarts from its start state, as ``termination_fn`` ends one: what lies past
+        a transition the model cannot predict is the model's own invention, and a planner that could keep
+        collecting gain there learns to wander in it (e.g. off the set of states that the dynamics can reach)
+        instead of going to where the unknown begins. ``None``: never
     :return: statistics of the imagined batch
     """
     if out_of_bounds not in ("clip", "stay"):
         raise ValueError(f"out_of_bounds must be 'clip' or 'stay', got {out_of_bounds!r}")
+    if stop_gain is not None and not stop_gain > 0:
+        raise ValueError(f"stop_gain must be positive or None, got {stop_gain!r}")
     n_trajectories, horizon = buffer.n_envs, buffer.buffer_size
     if start_obs.shape[0] != n_trajectories:
         raise ValueError(f"start_obs has {start_obs.shape[0]} rows but the buffer has {n_trajectories} columns")
@@ -160,6 +168,8 @@ def imagine(
     model_device = dynamics.device
     # Hoisted out of the loop: the action bounds do not change while imagining.
     bounds = action_bounds(policy, th.float32, device)
+    # Whether trajectories can end before the horizon (and restart from their start state).
+    ending = termination_fn is not None or stop_gain is not None
     with th.no_grad(), dynamics.frozen():
         for step in range(horizon):
             states[step] = obs
@@ -169,7 +179,7 @@ def imagine(
             next_obs, gain = next_obs.to(device, th.float32), gain.to(device, th.float32)
             # Checked after the loop (a check here would synchronise at every step). NaN survives the clipping
             # below, so without terminations it shows in the next stored state; a restart would hide it.
-            if termination_fn is not None:
+            if ending:
                 model_finite[step] = th.isfinite(next_obs).all()
             if out_of_bounds == "clip":
                 next_obs = th.maximum(th.minimum(next_obs, obs_high), obs_low)
@@ -184,14 +194,19 @@ def imagine(
             actions_seen.append(actions)
             rewards[step] = reward
             information_gain[step] = gain
-            if termination_fn is not None:
-                terminated = termination_fn(obs, model_actions, next_obs).to(device).reshape(-1).bool()
+            if ending:
+                if termination_fn is not None:
+                    terminated = termination_fn(obs, model_actions, next_obs).to(device).reshape(-1).bool()
+                    if stop_gain is not None:
+                        terminated = terminated | (gain > stop_gain)
+                else:
+                    terminated = gain > stop_gain
                 if step + 1 < horizon:
                     episode_starts[step + 1] = terminated.float()
                 next_obs = th.where(terminated.unsqueeze(-1), start_obs, next_obs)
             obs = next_obs
 
-        if termination_fn is None:
+        if not ending:
             reached = th.cat([states[1:], obs.unsqueeze(0)])
             model_finite = th.isfinite(reached).flatten(1).all(dim=1)
         model_finite &= th.isfinite(information_gain).all(dim=1)

@@ -259,7 +259,8 @@ class DynamicsModel(nn.Module, ABC):
         assert units is not None
         obs = th.as_tensor(obs, device=units.device).reshape(-1, self.obs_dim).to(units.dtype)
         actions = th.as_tensor(actions, device=units.device)
-        inputs = (th.cat([obs, self.action_encoder(actions, units.dtype)], dim=-1) - units.input_mean) / units.input_std
+        encoded = self.action_encoder(actions, units.dtype, checked=False)
+        inputs = (th.cat([obs, encoded], dim=-1) - units.input_mean) / units.input_std
         return obs, inputs
 
     def _frozen_step(

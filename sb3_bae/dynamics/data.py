@@ -59,15 +59,25 @@ class ActionEncoder:
             self._high = th.as_tensor(action_space.high, dtype=th.float64)
         # One-hot columns stay as they are: normalising a never-taken action's column would blow it up.
         self.normalize = not self.discrete
+        # Identity matrices by (dtype, device), whose rows are the one-hot codes of the unchecked path.
+        self._identities: dict[tuple[th.dtype, th.device], th.Tensor] = {}
 
-    def __call__(self, actions: th.Tensor, dtype: th.dtype = th.float32) -> th.Tensor:
+    def __call__(self, actions: th.Tensor, dtype: th.dtype = th.float32, checked: bool = True) -> th.Tensor:
         """
         :param actions: ``(batch,)`` or ``(batch, 1)`` integers, or ``(batch, act_dim)`` floats
+        :param checked: check that discrete actions lie in the space (``one_hot`` raises otherwise); ``False``
+            skips the check, whose reduction and host synchronisation cost more than the encoding itself, for
+            actions that come from the policy (the imagination loop)
         :return: ``(batch, self.dim)``
         """
         if self.discrete:
             index = actions.reshape(-1).long() - int(self.action_space.start)
-            return nn.functional.one_hot(index, self.dim).to(dtype)
+            if checked:
+                return nn.functional.one_hot(index, self.dim).to(dtype)
+            key = (dtype, index.device)
+            if key not in self._identities:
+                self._identities[key] = th.eye(self.dim, dtype=dtype, device=index.device)
+            return self._identities[key][index]
         actions = actions.reshape(-1, self.dim).to(dtype)
         low, high = self._low.to(actions), self._high.to(actions)
         return th.maximum(th.minimum(actions, high), low)
