@@ -18,7 +18,14 @@ from stable_baselines3.common.utils import obs_as_tensor, update_learning_rate
 from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 
-from sb3_bae.bae.imagination import ImaginationStats, ImaginedRewardFn, TerminationFn, imagine, spread_states
+from sb3_bae.bae.imagination import (
+    ImaginationStats,
+    ImaginedRewardFn,
+    TerminationFn,
+    UniformActions,
+    imagine,
+    spread_states,
+)
 from sb3_bae.bae.policies import MlpPolicy, log_prob_and_values, to_env_actions
 from sb3_bae.bae.reward_model import RewardModel
 from sb3_bae.common.info_keys import EXTRINSIC_REWARD, TERMINAL_OBSERVATION, TIME_LIMIT_TRUNCATED
@@ -126,6 +133,10 @@ class BAEPPO(PPO):
         restarted from its start state) after a transition whose information gain exceeds this many nats, so
         that the planner is rewarded for reaching where the model cannot predict, not for wandering among the
         model's own inventions past it (``sb3_bae.bae.imagination.imagine``); ``None``: never
+    :param imagined_uniform_fraction: the probability that an imagined action is drawn uniformly from the
+        action space instead of from the policy (``Discrete`` or bounded ``Box`` spaces); the planning update
+        corrects for it through PPO's ratio against that mixture, so an action the planner's policy has given
+        up is still tried in imagination, while real actions come from the policy alone. ``0``: never
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     """
 
@@ -182,6 +193,7 @@ class BAEPPO(PPO):
         imagined_reward_bound: float = 1e3,
         imagined_sampling: Literal["predictive", "epistemic"] = "predictive",
         imagined_stop_gain: float | None = None,
+        imagined_uniform_fraction: float = 0.0,
         _init_setup_model: bool = True,
     ) -> None:
         if env is not None and not isinstance(env, str):
@@ -246,6 +258,8 @@ class BAEPPO(PPO):
             raise ValueError(f"imagined_out_of_bounds must be 'clip' or 'stay', got {imagined_out_of_bounds!r}")
         if imagined_sampling not in ("predictive", "epistemic"):
             raise ValueError(f"imagined_sampling must be 'predictive' or 'epistemic', got {imagined_sampling!r}")
+        if not 0 <= imagined_uniform_fraction < 1:
+            raise ValueError(f"imagined_uniform_fraction must be in [0, 1), got {imagined_uniform_fraction!r}")
         if imagined_stop_gain is not None and not imagined_stop_gain > 0:
             raise ValueError(f"imagined_stop_gain must be positive or None, got {imagined_stop_gain!r}")
         if dynamics_kwargs is not None and not isinstance(dynamics_kwargs, dict):
@@ -275,6 +289,7 @@ class BAEPPO(PPO):
         self.imagined_reward_bound = float(imagined_reward_bound)
         self.imagined_sampling = imagined_sampling
         self.imagined_stop_gain = None if imagined_stop_gain is None else float(imagined_stop_gain)
+        self.imagined_uniform_fraction = float(imagined_uniform_fraction)
         self.transition_dataset: TransitionDataset | None = None
         # Cumulative wall-clock seconds of each planning phase, for experiments and logs.
         self.timings = {"fit": 0.0, "imagine": 0.0, "update": 0.0}
@@ -300,6 +315,8 @@ class BAEPPO(PPO):
                 **self.policy_kwargs.get("features_extractor_kwargs", {}),
             }
         super()._setup_model()
+        if self.imagined_uniform_fraction > 0:
+            UniformActions(self.policy, self.device)  # raises now, not at the first plan, on other action spaces
         if isinstance(self.dynamics_name_or_model, DynamicsModel):
             self.dynamics = self.dynamics_name_or_model
         else:
@@ -426,6 +443,7 @@ class BAEPPO(PPO):
             aleatoric=self.imagined_sampling == "predictive",
             out_of_bounds=self.imagined_out_of_bounds,
             stop_gain=self.imagined_stop_gain,
+            uniform_fraction=self.imagined_uniform_fraction,
         )
         self._last_imagined_buffer = buffer
         return buffer, stats
