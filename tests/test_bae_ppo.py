@@ -1,5 +1,3 @@
-from types import SimpleNamespace
-
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -12,7 +10,7 @@ from stable_baselines3.common.env_util import make_vec_env
 import sb3_bae  # noqa: F401  (registers the environments)
 from sb3_bae import BAEPPO
 from sb3_bae.bae import NonFiniteImaginationError, imagine
-from sb3_bae.bae.imagination import UniformActions, spread_states
+from sb3_bae.bae.imagination import spread_states
 from sb3_bae.dynamics import DYNAMICS_MODELS, DynamicsModel
 
 # Tiny settings so every dynamics model runs in a few seconds.
@@ -237,10 +235,32 @@ def test_stop_gain_ends_a_trajectory_after_its_first_unpredictable_transition():
     np.testing.assert_allclose(buffer.observations[:, 0, 0], [0.0, 0.3, 0.6, 0.0, 0.3], atol=1e-6)
     np.testing.assert_allclose(buffer.rewards[:, 0], [0.0, 0.0, unknown_gain, 0.0, 0.0], atol=1e-4)
     np.testing.assert_array_equal(buffer.episode_starts[:, 0], [1.0, 0.0, 0.0, 1.0, 0.0])
-    with pytest.raises(ValueError, match="stop_gain"):
-        imagine(model.policy, dynamics, buffer, start, low, high, stop_gain=0.0)
-    with pytest.raises(ValueError, match="imagined_stop_gain"):
-        BAEPPO("MlpPolicy", env, imagined_stop_gain=-1.0)
+    # With a termination as well, either one ends the trajectory.
+    calls = {"n": 0}
+
+    def terminate_first_step(obs, act, nxt):
+        calls["n"] += 1
+        return th.tensor([calls["n"] == 1])
+
+    imagine(model.policy, dynamics, buffer, start, low, high, aleatoric=False, stop_gain=1.0,
+            termination_fn=terminate_first_step)  # fmt: skip
+    np.testing.assert_allclose(buffer.observations[:, 0, 0], [0.0, 0.0, 0.3, 0.6, 0.0], atol=1e-6)
+    np.testing.assert_array_equal(buffer.episode_starts[:, 0], [1.0, 1.0, 0.0, 0.0, 1.0])
+    for bad in (0.0, -1.0):
+        with pytest.raises(ValueError, match="stop_gain"):
+            imagine(model.policy, dynamics, buffer, start, low, high, stop_gain=bad)
+    for bad in (-1.0, "1", float("inf")):
+        with pytest.raises(ValueError, match="imagined_stop_gain"):
+            BAEPPO("MlpPolicy", env, imagined_stop_gain=bad)
+
+
+def test_stop_gain_does_not_hide_a_nan_prediction_behind_a_restart():
+    buffer, env = _scripted_buffer(1, 4)
+    dynamics = ScriptedDynamics(env.observation_space, env.action_space, value=float("nan"), epistemic=1.0)
+    model = BAEPPO("MlpPolicy", env, dynamics=dynamics, seed=0)
+    bounds = (th.full((2,), -10.0), th.full((2,), 10.0))
+    with pytest.raises(NonFiniteImaginationError, match="imagined step 0"):
+        imagine(model.policy, dynamics, buffer, th.zeros(1, 2), *bounds, stop_gain=1e-3)
 
 
 def test_huge_model_outputs_are_bounded_not_nan():
@@ -693,42 +713,3 @@ def test_spread_imagined_starts_come_from_spread_states(monkeypatch):
             assert bool((states == row).all(-1).any())
     with pytest.warns(UserWarning, match="no effect"):
         BAEPPO("MlpPolicy", "Pendulum-v1", imagined_start_sampling="spread")
-
-
-def test_uniform_imagined_actions_try_what_the_policy_gave_up_and_log_the_mixture():
-    horizon, n_columns, fraction = 40, 50, 0.3
-    buffer, env = _scripted_buffer(n_columns, horizon)
-    dynamics = ScriptedDynamics(env.observation_space, env.action_space, epistemic=0.0)
-    model = BAEPPO("MlpPolicy", env, dynamics=dynamics, seed=0)
-    with th.no_grad():  # a policy that has all but given up actions 0 and 1
-        model.policy.action_net.weight.zero_()
-        model.policy.action_net.bias.copy_(th.tensor([-20.0, -20.0, 20.0]))
-    start, low, high = th.zeros(n_columns, 2), th.full((2,), -10.0), th.full((2,), 10.0)
-    imagine(model.policy, dynamics, buffer, start, low, high, aleatoric=False)
-    assert (buffer.actions == 2).all()
-
-    imagine(model.policy, dynamics, buffer, start, low, high, aleatoric=False, uniform_fraction=fraction)
-    actions = buffer.actions.reshape(-1)
-    share_of_others = float(np.mean(actions != 2))  # expected fraction * 2 / 3 = 0.2 of 2000 draws
-    assert 0.16 < share_of_others < 0.24
-    # The stored log-probability is the mixture's: log((1 - f) pi(a) + f / 3), with pi(2) = 1 and pi(0) = pi(1) = 0.
-    expected = np.where(actions == 2, np.log(1 - fraction + fraction / 3), np.log(fraction / 3))
-    np.testing.assert_allclose(buffer.log_probs.reshape(-1), expected, atol=1e-5)
-
-    with pytest.raises(ValueError, match="uniform_fraction"):
-        imagine(model.policy, dynamics, buffer, start, low, high, uniform_fraction=1.0)
-    with pytest.raises(ValueError, match="imagined_uniform_fraction"):
-        BAEPPO("MlpPolicy", env, imagined_uniform_fraction=-0.1)
-
-
-def test_uniform_actions_in_policy_units_for_bounded_boxes_only():
-
-    model = BAEPPO("MlpPolicy", "Pendulum-v1", dynamics="ensemble", dynamics_kwargs={"n_members": 2}, seed=0)
-    uniform = UniformActions(model.policy, th.device("cpu"))
-    draws = uniform.sample(th.zeros(1000, 1))
-    assert draws.min() >= -2.0 and draws.max() <= 2.0 and draws.std() > 1.0  # Pendulum's torque bounds +-2
-    np.testing.assert_allclose(uniform.log_prob(th.tensor([[0.5], [2.5]])).numpy(), [-np.log(4.0), -np.inf])
-
-    other_space = SimpleNamespace(action_space=spaces.MultiBinary(2), squash_output=False)
-    with pytest.raises(ValueError, match="bounded Box"):
-        UniformActions(other_space, th.device("cpu"))

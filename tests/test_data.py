@@ -31,15 +31,15 @@ def test_discrete_actions_are_one_hot():
     assert encoder(th.tensor([1]), th.float64).dtype == th.float64
 
 
-def test_unchecked_one_hot_equals_checked_and_only_the_checked_path_rejects_bad_actions():
+def test_unchecked_one_hot_equals_checked_one_hot():
     encoder = ActionEncoder(spaces.Discrete(3, start=-1))
     actions = th.tensor([1, -1, 0, 1])
     for dtype in (th.float32, th.float64):
         unchecked = encoder(actions, dtype, checked=False)
         assert unchecked.dtype == dtype
         th.testing.assert_close(unchecked, encoder(actions, dtype), rtol=0, atol=0)
-    with pytest.raises(RuntimeError):
-        encoder(th.tensor([2]))
+    with pytest.raises(RuntimeError):  # the checked path rejects an action outside the space
+        encoder(th.tensor([-2]))
 
 
 def test_box_actions_are_clipped_to_bounds():

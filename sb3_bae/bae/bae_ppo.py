@@ -22,7 +22,6 @@ from sb3_bae.bae.imagination import (
     ImaginationStats,
     ImaginedRewardFn,
     TerminationFn,
-    UniformActions,
     imagine,
     spread_states,
 )
@@ -129,14 +128,10 @@ class BAEPPO(PPO):
     :param imagined_sampling: ``"predictive"`` draws imagined next states from the posterior predictive;
         ``"epistemic"`` from the posterior of the latent dynamics only (no observation noise), so that noise on
         the observations does not make imagined trajectories diffuse like a random walk
-    :param imagined_stop_gain: an imagined trajectory ends (rewarded with the gain of its last transition, then
-        restarted from its start state) after a transition whose information gain exceeds this many nats, so
+    :param imagined_stop_gain: an imagined trajectory ends (rewarded for its last transition, then restarted
+        from its start state) after a transition whose information gain exceeds this many nats, so
         that the planner is rewarded for reaching where the model cannot predict, not for wandering among the
         model's own inventions past it (``sb3_bae.bae.imagination.imagine``); ``None``: never
-    :param imagined_uniform_fraction: the probability that an imagined action is drawn uniformly from the
-        action space instead of from the policy (``Discrete`` or bounded ``Box`` spaces); the planning update
-        corrects for it through PPO's ratio against that mixture, so an action the planner's policy has given
-        up is still tried in imagination, while real actions come from the policy alone. ``0``: never
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     """
 
@@ -193,7 +188,6 @@ class BAEPPO(PPO):
         imagined_reward_bound: float = 1e3,
         imagined_sampling: Literal["predictive", "epistemic"] = "predictive",
         imagined_stop_gain: float | None = None,
-        imagined_uniform_fraction: float = 0.0,
         _init_setup_model: bool = True,
     ) -> None:
         if env is not None and not isinstance(env, str):
@@ -241,6 +235,7 @@ class BAEPPO(PPO):
             extrinsic_coef=extrinsic_coef,
             imagined_obs_margin=imagined_obs_margin,
             imagined_reward_bound=imagined_reward_bound,
+            imagined_stop_gain=imagined_stop_gain,
         )
         if not (callable(extrinsic_reward) or extrinsic_reward in ("none", "learned")):
             raise ValueError(f"extrinsic_reward must be 'none', 'learned' or a callable, got {extrinsic_reward!r}")
@@ -258,10 +253,6 @@ class BAEPPO(PPO):
             raise ValueError(f"imagined_out_of_bounds must be 'clip' or 'stay', got {imagined_out_of_bounds!r}")
         if imagined_sampling not in ("predictive", "epistemic"):
             raise ValueError(f"imagined_sampling must be 'predictive' or 'epistemic', got {imagined_sampling!r}")
-        if not 0 <= imagined_uniform_fraction < 1:
-            raise ValueError(f"imagined_uniform_fraction must be in [0, 1), got {imagined_uniform_fraction!r}")
-        if imagined_stop_gain is not None and not imagined_stop_gain > 0:
-            raise ValueError(f"imagined_stop_gain must be positive or None, got {imagined_stop_gain!r}")
         if dynamics_kwargs is not None and not isinstance(dynamics_kwargs, dict):
             raise ValueError(f"dynamics_kwargs must be a dict or None, got {type(dynamics_kwargs).__name__}")
         if not isinstance(dynamics, (str, DynamicsModel)):
@@ -289,7 +280,6 @@ class BAEPPO(PPO):
         self.imagined_reward_bound = float(imagined_reward_bound)
         self.imagined_sampling = imagined_sampling
         self.imagined_stop_gain = None if imagined_stop_gain is None else float(imagined_stop_gain)
-        self.imagined_uniform_fraction = float(imagined_uniform_fraction)
         self.transition_dataset: TransitionDataset | None = None
         # Cumulative wall-clock seconds of each planning phase, for experiments and logs.
         self.timings = {"fit": 0.0, "imagine": 0.0, "update": 0.0}
@@ -315,8 +305,6 @@ class BAEPPO(PPO):
                 **self.policy_kwargs.get("features_extractor_kwargs", {}),
             }
         super()._setup_model()
-        if self.imagined_uniform_fraction > 0:
-            UniformActions(self.policy, self.device)  # raises now, not at the first plan, on other action spaces
         if isinstance(self.dynamics_name_or_model, DynamicsModel):
             self.dynamics = self.dynamics_name_or_model
         else:
@@ -443,7 +431,6 @@ class BAEPPO(PPO):
             aleatoric=self.imagined_sampling == "predictive",
             out_of_bounds=self.imagined_out_of_bounds,
             stop_gain=self.imagined_stop_gain,
-            uniform_fraction=self.imagined_uniform_fraction,
         )
         self._last_imagined_buffer = buffer
         return buffer, stats
@@ -759,3 +746,8 @@ def _check_arguments(**arguments: Any) -> None:
         raise ValueError(f"planning_ent_coef must be >= 0, got {arguments['planning_ent_coef']}")
     if arguments["imagined_reward_bound"] <= 0:
         raise ValueError(f"imagined_reward_bound must be > 0, got {arguments['imagined_reward_bound']}")
+    stop_gain = arguments["imagined_stop_gain"]
+    if stop_gain is not None and (
+        not isinstance(stop_gain, (int, float, np.number)) or not math.isfinite(float(stop_gain)) or stop_gain <= 0
+    ):
+        raise ValueError(f"imagined_stop_gain must be a finite number > 0 or None, got {stop_gain!r}")

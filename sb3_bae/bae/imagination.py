@@ -8,7 +8,6 @@ into preallocated ``(horizon, n_trajectories, ...)`` tensors. Values and log-pro
 state does not depend on, are computed afterwards in one batched pass, and the buffer is filled once.
 """
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
@@ -27,7 +26,6 @@ __all__ = [
     "ImaginedRewardFn",
     "NonFiniteImaginationError",
     "TerminationFn",
-    "UniformActions",
     "imagine",
     "spread_states",
 ]
@@ -88,46 +86,6 @@ def spread_states(states: th.Tensor, n: int, max_candidates: int = 2048) -> th.T
     return candidates[th.tensor(chosen)]
 
 
-class UniformActions:
-    """
-    Uniform draws over a policy's action space, in policy units (a squashed policy's ``[-1, 1]``, else the
-    ``Box`` bounds), and their log-density, for imagined actions that do not come from the policy.
-
-    :param policy: the actor-critic; its action space must be ``Discrete`` or a bounded ``Box``
-    :param device: device of the draws
-    """
-
-    def __init__(self, policy: ActorCriticPolicy, device: th.device) -> None:
-        space = policy.action_space
-        self.discrete = isinstance(space, spaces.Discrete)
-        if self.discrete:
-            self.n = int(space.n)
-            self.log_density = -math.log(self.n)
-        elif isinstance(space, spaces.Box) and space.is_bounded("both"):
-            squashed = policy.squash_output
-            low = -np.ones(space.shape) if squashed else space.low
-            high = np.ones(space.shape) if squashed else space.high
-            self.low = th.as_tensor(low, dtype=th.float32, device=device).reshape(-1)
-            self.high = th.as_tensor(high, dtype=th.float32, device=device).reshape(-1)
-            self.log_density = -float(th.log(self.high - self.low).sum())
-        else:
-            raise ValueError(f"Uniform imagined actions need a Discrete or bounded Box action space, got {space}")
-        self.device = device
-
-    def sample(self, like: th.Tensor) -> th.Tensor:
-        """Uniform actions with the shape and dtype of the policy's ``like``."""
-        if self.discrete:
-            return th.randint(self.n, like.shape, device=self.device, dtype=like.dtype)
-        return self.low + (self.high - self.low) * th.rand(like.shape, device=self.device)
-
-    def log_prob(self, actions: th.Tensor) -> th.Tensor:
-        """Log-density of each action, ``(batch,)``: ``-inf`` outside the bounds (a Gaussian draw can be)."""
-        if self.discrete:
-            return th.full(actions.shape[:1], self.log_density, device=self.device)
-        inside = ((actions >= self.low) & (actions <= self.high)).all(dim=-1)
-        return th.where(inside, self.log_density, -math.inf)
-
-
 def _first_false(flags: th.Tensor) -> int:
     return int(th.nonzero(~flags)[0, 0])
 
@@ -147,7 +105,6 @@ def imagine(
     aleatoric: bool = True,
     out_of_bounds: Literal["clip", "stay"] = "clip",
     stop_gain: float | None = None,
-    uniform_fraction: float = 0.0,
 ) -> ImaginationStats:
     """
     Fill ``buffer`` with ``buffer.n_envs`` imagined trajectories of ``buffer.buffer_size`` steps.
@@ -180,23 +137,16 @@ def imagine(
         state that no real state resembles (e.g. off a curve that the observations lie on), where a model
         disagrees with itself at its maximum; staying keeps the imagined states among those the model knows
     :param stop_gain: a transition whose information gain exceeds this many nats ends its trajectory, which is
-        rewarded with that gain and restarts from its start state, as ``termination_fn`` ends one: what lies past
+        rewarded for that transition and restarts from its start state, as ``termination_fn`` ends one: what lies past
         a transition the model cannot predict is the model's own invention, and a planner that could keep
         collecting gain there learns to wander in it (e.g. off the set of states that the dynamics can reach)
         instead of going to where the unknown begins. ``None``: never
-    :param uniform_fraction: each imagined action is drawn uniformly from the action space with this
-        probability and from the policy otherwise. The buffer's log-probabilities are those of this mixture, the
-        policy that acted, so PPO's ratio corrects for it: an action the policy has all but given up is still
-        tried in imagination, and if it pays the update raises it, while the real agent keeps acting with the
-        policy alone. ``0``: the policy's actions only (no extra random draws)
     :return: statistics of the imagined batch
     """
     if out_of_bounds not in ("clip", "stay"):
         raise ValueError(f"out_of_bounds must be 'clip' or 'stay', got {out_of_bounds!r}")
     if stop_gain is not None and not stop_gain > 0:
         raise ValueError(f"stop_gain must be positive or None, got {stop_gain!r}")
-    if not 0 <= uniform_fraction < 1:
-        raise ValueError(f"uniform_fraction must be in [0, 1), got {uniform_fraction!r}")
     n_trajectories, horizon = buffer.n_envs, buffer.buffer_size
     if start_obs.shape[0] != n_trajectories:
         raise ValueError(f"start_obs has {start_obs.shape[0]} rows but the buffer has {n_trajectories} columns")
@@ -220,22 +170,13 @@ def imagine(
     bounds = action_bounds(policy, th.float32, device)
     # Whether trajectories can end before the horizon (and restart from their start state).
     ending = termination_fn is not None or stop_gain is not None
-    uniform = UniformActions(policy, device) if uniform_fraction > 0 else None
     with th.no_grad(), dynamics.frozen():
         for step in range(horizon):
             states[step] = obs
             actions = sample_actions(policy, obs)
-            if uniform is not None:
-                drawn_uniformly = th.rand(n_trajectories, device=device) < uniform_fraction
-                mask = drawn_uniformly.view(-1, *([1] * (actions.dim() - 1)))
-                actions = th.where(mask, uniform.sample(actions), actions)
             model_actions = to_env_actions(policy, actions, bounds)
             next_obs, gain = dynamics.step(obs.to(model_device), model_actions.to(model_device), aleatoric=aleatoric)
             next_obs, gain = next_obs.to(device, th.float32), gain.to(device, th.float32)
-            # Checked after the loop (a check here would synchronise at every step). NaN survives the clipping
-            # below, so without terminations it shows in the next stored state; a restart would hide it.
-            if ending:
-                model_finite[step] = th.isfinite(next_obs).all()
             if out_of_bounds == "clip":
                 next_obs = th.maximum(th.minimum(next_obs, obs_high), obs_low)
             else:
@@ -243,6 +184,11 @@ def imagine(
                 # A non-finite prediction is kept, so that the checks after the loop name it.
                 outside &= th.isfinite(next_obs).all(dim=-1, keepdim=True)
                 next_obs = th.where(outside, obs, next_obs)
+            # Checked after the loop (a check here would synchronise at every step), on the bounded state as in
+            # the stored states: NaN survives the bounds, an infinite prediction does not. Without endings it
+            # shows in the next stored state; a restart would hide it, so then it is recorded here.
+            if ending:
+                model_finite[step] = th.isfinite(next_obs).all()
             reward = eig_coef * gain
             if reward_fn is not None:
                 reward = reward + reward_fn(obs, model_actions, next_obs).to(device, th.float32).reshape(-1)
@@ -278,11 +224,6 @@ def imagine(
         rewards = rewards.clamp(-reward_bound, reward_bound)
         flat_actions = th.cat(actions_seen)
         log_probs, values = log_prob_and_values(policy, states.reshape(horizon * n_trajectories, -1), flat_actions)
-        if uniform is not None:
-            # The behaviour policy's log-probability: log((1 - f) pi(a) + f u(a)).
-            log_probs = th.logaddexp(
-                math.log1p(-uniform_fraction) + log_probs, math.log(uniform_fraction) + uniform.log_prob(flat_actions)
-            )
         last_values = policy.predict_values(obs)
 
     discrete = isinstance(buffer.action_space, spaces.Discrete)

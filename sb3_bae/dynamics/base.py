@@ -176,7 +176,8 @@ class DynamicsModel(nn.Module, ABC):
         A block of predictions with fixed parameters (the imagination loop): computations that depend on the
         parameters only, such as the Cholesky factor of the inducing covariance or spectrally normalised
         weights, run once for the whole block instead of at every call, and inputs are not checked for
-        NaN / inf at each call (the caller checks the outputs). Do not ``fit`` inside it.
+        NaN / inf or (discrete actions) for lying in the action space at each call (the caller checks the
+        outputs and passes the policy's actions). Do not ``fit`` inside it.
         """
         with th.no_grad(), ExitStack() as stack:
             for context in self._frozen_contexts():

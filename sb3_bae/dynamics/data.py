@@ -67,7 +67,8 @@ class ActionEncoder:
         :param actions: ``(batch,)`` or ``(batch, 1)`` integers, or ``(batch, act_dim)`` floats
         :param checked: check that discrete actions lie in the space (``one_hot`` raises otherwise); ``False``
             skips the check, whose reduction and host synchronisation cost more than the encoding itself, for
-            actions that come from the policy (the imagination loop)
+            actions known to lie in the space (``DynamicsModel.frozen()`` blocks: the imagination loop's actions
+            come from the policy). Unchecked, an action below ``start`` wraps around to another action's code
         :return: ``(batch, self.dim)``
         """
         if self.discrete:

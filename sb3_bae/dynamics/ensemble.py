@@ -25,8 +25,9 @@ class EnsembleDynamics(DynamicsModel):
     PETS (Chua et al., 2018) and MAX (Shyam et al., 2019), so that it can neither collapse on the data nor
     explode off it. The posterior predictive is the uniform mixture of the members; its information gain is
     the order-2 Jensen-Renyi divergence between them (paper section 5, BAE DeepEns) or, with
-    ``information_measure="pairwise_kl"``, the pairwise-distance estimate of the mutual information between
-    ``s'`` and the member, which unlike the divergence is never negative (``pairwise_distance_information``).
+    ``information_measure="pairwise_kl"`` (or ``"pairwise_bhattacharyya"``), the pairwise-distance estimate of the
+    mutual information between ``s'`` and the member, which unlike the divergence is never negative
+    (``pairwise_distance_information``), or with ``"moment_matched"`` eq. 3 on the mixture's mean and variance.
 
     :param observation_space: flat Box observation space
     :param action_space: Discrete or Box action space
@@ -42,9 +43,9 @@ class EnsembleDynamics(DynamicsModel):
     :param log_var_bound_coef: weight of the penalty that keeps the learned bounds tight
     :param activation: hidden activation (module class); SiLU (swish) as in PETS and MAX
     :param information_measure: how the members' disagreement becomes an information gain, one of
-        ``MIXTURE_INFORMATION_MEASURES``: ``"jensen_renyi"`` (MAX, the paper), ``"pairwise_kl"``,
-        ``"pairwise_bhattacharyya"`` or ``"moment_matched"`` (the Gaussian gain of eq. 3 on the mixture's moments,
-        as the GP models compute it) (``sb3_bae.exploration.information_gain.mixture_information``)
+        ``MIXTURE_INFORMATION_MEASURES`` (``sb3_bae.exploration.information_gain.mixture_information``):
+        ``"jensen_renyi"`` (MAX, the paper), ``"pairwise_kl"``, ``"pairwise_bhattacharyya"`` or
+        ``"moment_matched"``, the Gaussian gain of eq. 3 on the mixture's moments, as the GP models compute it
     :param member_sampling: which member draws an imagined next state: ``"step"``, a uniformly chosen member at
         every step (the mixture, step by step); ``"trajectory"``, one member per imagined trajectory (row) for a
         whole ``frozen()`` block, as PETS' TS-inf, so that each trajectory follows one consistent model

@@ -112,6 +112,8 @@ def moment_matched_information(means: th.Tensor, variances: th.Tensor) -> th.Ten
     pairwise-distance estimates, not bounded by ``log M``, so it keeps ranking transitions where the members are
     far apart (an unvisited region against a wall the ensemble fits badly).
 
+    Computed in the inputs' dtype (no log-sum-exp, so nothing to lose in float32).
+
     :param means: member means, shape ``(n_members, ..., obs_dim)``
     :param variances: member variances, same shape
     :return: value per transition, shape ``(...)``
@@ -125,8 +127,8 @@ def mixture_information(means: th.Tensor, variances: th.Tensor, measure: str = "
 
     :param means: member means, shape ``(n_members, ..., obs_dim)``
     :param variances: member variances, same shape
-    :param measure: ``"jensen_renyi"`` (MAX, the paper), ``"pairwise_kl"`` or ``"pairwise_bhattacharyya"``
-        (``pairwise_distance_information``), ``"moment_matched"`` (``moment_matched_information``)
+    :param measure: ``"jensen_renyi"`` (MAX, the paper), ``"pairwise_kl"`` and ``"pairwise_bhattacharyya"``
+        (``pairwise_distance_information``), or ``"moment_matched"`` (``moment_matched_information``)
     :return: value per transition, shape ``(...)``
     """
     if measure == "jensen_renyi":
