@@ -16,3 +16,17 @@ def test_settings_are_layered_in_order() -> None:
     assert bae_settings(env_id, "deep_kernel", model_train_steps=7, horizon=3)["model_train_steps"] == 7
     assert bae_settings(env_id, "deep_kernel", horizon=3)["horizon"] == 3
     assert bae_settings("not/registered-v0", "deep_kernel") == {**DEFAULT_SETTINGS, **DYNAMICS_SETTINGS["deep_kernel"]}
+
+
+def test_the_experiments_spread_the_gps_starts_from_visited_states():
+    # BAE GP's final setting (docs/results/chain_screens/README.md): half of the starts from visited states, spread
+    # over the visited region; the ensemble draws its half uniformly, the deep kernel starts from the current state.
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from sb3_bae.experiments.methods_bae import make_bae
+
+    expected = {"svgp": (0.5, "spread"), "ensemble": (0.5, "uniform"), "deep_kernel": (0.0, "uniform")}
+    env_id = "sb3_bae/Unichain-v0"
+    for dynamics, (fraction, sampling) in expected.items():
+        model = make_bae(make_vec_env(env_id, n_envs=1, seed=0), env_id, dynamics, seed=0)
+        assert (model.imagined_start_fraction, model.imagined_start_sampling) == (fraction, sampling), dynamics

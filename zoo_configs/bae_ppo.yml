@@ -10,6 +10,7 @@ sb3_bae/Unichain-v0:
   model_train_steps: 10
   gamma: 0.99
   imagined_start_fraction: 0.5
+  imagined_start_sampling: spread
   learning_starts: 10
   n_imagined: 10
   horizon: 200
@@ -26,6 +27,7 @@ sb3_bae/Unichain100-v0:
   model_train_steps: 10
   gamma: 0.99
   imagined_start_fraction: 0.5
+  imagined_start_sampling: spread
   learning_starts: 10
   n_imagined: 10
   horizon: 200
@@ -42,6 +44,7 @@ sb3_bae/UnichainTV-v0:
   model_train_steps: 10
   gamma: 0.99
   imagined_start_fraction: 0.5
+  imagined_start_sampling: spread
   learning_starts: 10
   n_imagined: 10
   horizon: 200
@@ -58,6 +61,7 @@ sb3_bae/MountainCarSparse-v0:
   model_train_steps: 10
   gamma: 0.99
   imagined_start_fraction: 0.5
+  imagined_start_sampling: spread
   learning_starts: 50
   n_imagined: 10
   horizon: 100
@@ -74,6 +78,7 @@ sb3_bae/PointUMaze-v0:
   model_train_steps: 10
   gamma: 0.99
   imagined_start_fraction: 0.5
+  imagined_start_sampling: spread
   learning_starts: 500
   n_imagined: 10
   horizon: 20
@@ -90,6 +95,7 @@ sb3_bae/PointUMaze-v1:
   model_train_steps: 10
   gamma: 0.99
   imagined_start_fraction: 0.5
+  imagined_start_sampling: spread
   learning_starts: 500
   n_imagined: 10
   horizon: 20
@@ -106,6 +112,7 @@ sb3_bae/PointMediumMaze-v0:
   model_train_steps: 10
   gamma: 0.99
   imagined_start_fraction: 0.5
+  imagined_start_sampling: spread
   learning_starts: 500
   n_imagined: 10
   horizon: 20
@@ -122,6 +129,7 @@ sb3_bae/PointOpenMediumMaze-v0:
   model_train_steps: 10
   gamma: 0.99
   imagined_start_fraction: 0.5
+  imagined_start_sampling: spread
   learning_starts: 500
   n_imagined: 10
   horizon: 20

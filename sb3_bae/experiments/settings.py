@@ -50,7 +50,12 @@ DYNAMICS_SETTINGS: dict[str, dict[str, Any]] = {
     # 14/20 on Unichain100-v0 (20/20 with the half from the data), BAE DeepEns 13/20 on Unichain-v0 (19/20). The
     # deep kernel keeps all its starts at the current state: with the half from the data it lost seeds on both
     # chains and on Mountain Car (docs/results/chain_screens/README.md).
-    "svgp": {"model_train_steps": 10, "imagined_start_fraction": 0.5},
+    # The SVGP's starts from visited states are spread over the visited region, its edges first, instead of drawn
+    # uniformly from the dataset (where the agent sat longest gives most of them): Unichain-v0 20/20 (median 80;
+    # 19/20 uniform), Unichain100-v0 18/20 (168; 18/20, 158), Mountain Car 18/20 (292.5; 16/20, 253), U-maze
+    # coverage 0.817 over 15 seeds (0.755), medium maze 8/10 (9/10), noisy-TV chain 11/20 (10/20); the ensemble
+    # lost seeds with it and keeps uniform starts (docs/results/chain_screens/README.md).
+    "svgp": {"model_train_steps": 10, "imagined_start_fraction": 0.5, "imagined_start_sampling": "spread"},
     # 20 model steps per real step solved 16/20 noisy-Unichain seeds against 15/20 with 10
     # (docs/results/deep_kernel_tuning.md). The imagination box keeps the default margin 0.5: the wider 1.0
     # chosen on the noisy Unichain left Mountain Car at 1/4 screened seeds (the imagined trajectories ran to
