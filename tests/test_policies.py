@@ -29,6 +29,29 @@ def test_bounded_mean_is_tanh_of_the_linear_layer_between_the_bounds() -> None:
     assert (mean >= th.as_tensor(low)).all() and (mean <= th.as_tensor(high)).all()
 
 
+def test_softsign_mean_keeps_a_gradient_where_tanh_has_none() -> None:
+    low, high = np.array([-1.0], np.float32), np.array([1.0], np.float32)
+    layer = nn.Linear(1, 1)
+    with th.no_grad():
+        layer.weight.fill_(1.0)
+        layer.bias.zero_()
+    latent = th.tensor([[20.0]])  # a mean pushed far against the upper bound
+    slopes = {}
+    for squash in ("tanh", "softsign"):
+        bounded = BoundedMean(layer, low, high, squash)
+        layer.zero_grad()
+        mean = bounded(latent)
+        mean.sum().backward()
+        assert 0.9 < float(mean) <= 1.0  # tanh(20) rounds to 1 in float32
+        slopes[squash] = float(layer.bias.grad)
+    assert slopes["tanh"] < 1e-15  # 1 - tanh(20)^2
+    assert slopes["softsign"] == pytest.approx(1 / 21**2, rel=1e-5)
+    with pytest.raises(ValueError, match="squash"):
+        BoundedMean(layer, low, high, "sigmoid")
+    with pytest.raises(ValueError, match="mean_squash"):
+        _policy(spaces.Box(-1.0, 1.0, (1,), np.float32), mean_squash="clip")
+
+
 def test_mean_stays_inside_the_box_whatever_the_weights() -> None:
     policy = _policy(spaces.Box(-2.0, 2.0, (2,), np.float32))
     assert isinstance(policy.action_net, BoundedMean)
@@ -72,11 +95,12 @@ def test_left_as_sb3_builds_it(action_space: spaces.Space, kwargs: dict) -> None
 
 
 def test_bounded_mean_survives_save_and_load(tmp_path) -> None:
-    model = BAEPPO("MlpPolicy", gym.make("Pendulum-v1"), learning_starts=4, n_steps=8, batch_size=8, seed=0)
+    model = BAEPPO("MlpPolicy", gym.make("Pendulum-v1"), learning_starts=4, n_steps=8, batch_size=8, seed=0,
+                   policy_kwargs={"mean_squash": "softsign"})  # fmt: skip
     model.learn(10)
     model.save(tmp_path / "model.zip")
     loaded = BAEPPO.load(tmp_path / "model.zip")
-    assert isinstance(loaded.policy.action_net, BoundedMean)
+    assert isinstance(loaded.policy.action_net, BoundedMean) and loaded.policy.action_net.squash == "softsign"
     obs = np.random.default_rng(0).normal(size=(4, 3)).astype(np.float32)
     np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
     # SB3's policy class is still accepted and keeps SB3's unbounded mean

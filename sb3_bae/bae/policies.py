@@ -21,12 +21,24 @@ from torch import nn
 
 from sb3_bae.common.torch_layers import BoxScalingExtractor
 
-__all__ = ["BoundedMean", "MlpPolicy", "action_bounds", "log_prob_and_values", "sample_actions", "to_env_actions"]
+__all__ = [
+    "MEAN_SQUASHES",
+    "BoundedMean",
+    "MlpPolicy",
+    "action_bounds",
+    "log_prob_and_values",
+    "sample_actions",
+    "to_env_actions",
+]
+
+
+#: The squashing functions ``BoundedMean`` can use, from the real line onto (-1, 1).
+MEAN_SQUASHES = ("tanh", "softsign")
 
 
 class BoundedMean(nn.Module):
     """
-    The Gaussian policy's mean kept inside a ``Box``: ``centre + half_width * tanh(linear(latent))``.
+    The Gaussian policy's mean kept inside a ``Box``: ``centre + half_width * squash(linear(latent))``.
 
     The samples are not squashed (their log-probabilities stay SB3's diagonal Gaussian's); only the mean cannot
     leave the bounds, so clipping the samples to the bounds never maps all of them to one corner.
@@ -34,19 +46,26 @@ class BoundedMean(nn.Module):
     :param linear: the layer that gave the unbounded mean (SB3's ``action_net``)
     :param low: lower bounds of the action space
     :param high: upper bounds of the action space
+    :param squash: ``"tanh"``, or ``"softsign"`` (``x / (1 + |x|)``), whose slope decays as ``1 / x^2`` instead
+        of ``e^-2|x|``, so a mean pushed against a bound still gets a gradient that can bring it back
     """
 
     centre: th.Tensor
     half_width: th.Tensor
 
-    def __init__(self, linear: nn.Linear, low: np.ndarray, high: np.ndarray) -> None:
+    def __init__(self, linear: nn.Linear, low: np.ndarray, high: np.ndarray, squash: str = "tanh") -> None:
         super().__init__()
+        if squash not in MEAN_SQUASHES:
+            raise ValueError(f"squash must be one of {MEAN_SQUASHES}, got {squash!r}")
         self.linear = linear
+        self.squash = squash
         self.register_buffer("centre", th.as_tensor((high + low) / 2.0, dtype=th.float32))
         self.register_buffer("half_width", th.as_tensor((high - low) / 2.0, dtype=th.float32))
 
     def forward(self, latent: th.Tensor) -> th.Tensor:
-        return self.centre + self.half_width * th.tanh(self.linear(latent))
+        unbounded = self.linear(latent)
+        squashed = th.tanh(unbounded) if self.squash == "tanh" else nn.functional.softsign(unbounded)
+        return self.centre + self.half_width * squashed
 
 
 class MlpPolicy(ActorCriticPolicy):
@@ -64,6 +83,7 @@ class MlpPolicy(ActorCriticPolicy):
     :param features_extractor_class: the feature extractor (``FlattenExtractor`` gives SB3's unscaled inputs)
     :param bounded_mean: keep the Gaussian mean inside a bounded ``Box`` action space (no effect on other spaces,
         on gSDE or on squashed policies)
+    :param mean_squash: how the bounded mean maps onto the box, ``"tanh"`` or ``"softsign"`` (``BoundedMean``)
     :param kwargs: keyword arguments of ``ActorCriticPolicy``
     """
 
@@ -72,9 +92,13 @@ class MlpPolicy(ActorCriticPolicy):
         *args,
         features_extractor_class: type[BaseFeaturesExtractor] = BoxScalingExtractor,
         bounded_mean: bool = True,
+        mean_squash: str = "tanh",
         **kwargs,
     ) -> None:
+        if mean_squash not in MEAN_SQUASHES:
+            raise ValueError(f"mean_squash must be one of {MEAN_SQUASHES}, got {mean_squash!r}")
         self.bounded_mean = bounded_mean
+        self.mean_squash = mean_squash
         super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
 
     def _build(self, lr_schedule: Schedule) -> None:
@@ -88,10 +112,14 @@ class MlpPolicy(ActorCriticPolicy):
             and not self.squash_output
         ):
             # The same Linear (already initialised and in the optimiser) inside the bound.
-            self.action_net = BoundedMean(self.action_net, space.low, space.high)
+            self.action_net = BoundedMean(self.action_net, space.low, space.high, self.mean_squash)
 
     def _get_constructor_parameters(self) -> dict:
-        return {**super()._get_constructor_parameters(), "bounded_mean": self.bounded_mean}
+        return {
+            **super()._get_constructor_parameters(),
+            "bounded_mean": self.bounded_mean,
+            "mean_squash": self.mean_squash,
+        }
 
 
 def _has_lean_path(policy: ActorCriticPolicy) -> bool:

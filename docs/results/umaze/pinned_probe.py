@@ -8,9 +8,11 @@ point, and the SVGP's lengthscales and noise::
 
     OMP_NUM_THREADS=1 python docs/results/umaze/pinned_probe.py 9 1500 > docs/results/umaze/pinned_seed9.txt
 
-Arguments: the seed and the number of real steps.
+Arguments: the seed, the number of real steps, and optionally BAEPPO keyword arguments as JSON over the final
+settings (e.g. ``'{"policy_kwargs": {"mean_squash": "softsign"}}'``).
 """
 
+import json
 import sys
 
 import numpy as np
@@ -84,9 +86,10 @@ class PinnedProbe(BaseCallback):
 
 def main() -> None:
     seed, steps = int(sys.argv[1]), int(sys.argv[2])
+    method_kwargs = json.loads(sys.argv[3]) if len(sys.argv) > 3 else {}
     th.set_num_threads(1)
     coverage = CoverageCallback(make_coverage_tracker(ENV_ID, {}), stop_at_goal=False)
-    get_runner("bae_svgp")(ENV_ID, seed, steps, CallbackList([coverage, PinnedProbe()]), {})
+    get_runner("bae_svgp")(ENV_ID, seed, steps, CallbackList([coverage, PinnedProbe()]), {}, **method_kwargs)
     print("coverage", coverage.coverage[-1])
 
 
