@@ -17,6 +17,7 @@ from torch.profiler import ProfilerActivity, profile
 
 import sb3_bae  # noqa: F401  (registers the environments)
 from sb3_bae import BAEPPO
+from sb3_bae.bae.imagination import imagine
 
 
 def main() -> None:
@@ -43,9 +44,13 @@ def main() -> None:
     model.learn(101)
     for _ in range(3):
         model.plan()
-    model._fit_models()
+    # One more imagination phase with the fitted model, through the public pieces: the last plan's buffer, the
+    # imagination bounds, and the latest real state as every trajectory's start.
+    buffer = model.imagined_buffer
+    start = model.transition_dataset.next_observations[-1:].repeat(buffer.n_envs, 1)
+    low, high = model.imagined_obs_bounds()
     with profile(activities=[ProfilerActivity.CPU]) as prof:
-        model._imagine()
+        imagine(model.policy, model.dynamics, buffer, start, low, high)
     events = sorted(prof.key_averages(), key=lambda event: -event.count)
     print(f"{args.dynamics} on {args.env}, J={args.horizon}: operators per imagined step (nested calls included)")
     print("| operator | calls per step | self CPU (ms, whole phase) |")

@@ -18,13 +18,7 @@ from stable_baselines3.common.utils import obs_as_tensor, update_learning_rate
 from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 
-from sb3_bae.bae.imagination import (
-    ImaginationStats,
-    ImaginedRewardFn,
-    TerminationFn,
-    imagine,
-    spread_states,
-)
+from sb3_bae.bae.imagination import ImaginationStats, ImaginedRewardFn, TerminationFn, imagine, spread_states
 from sb3_bae.bae.policies import MlpPolicy, log_prob_and_values, to_env_actions
 from sb3_bae.bae.reward_model import RewardModel
 from sb3_bae.common.info_keys import EXTRINSIC_REWARD, TERMINAL_OBSERVATION, TIME_LIMIT_TRUNCATED
