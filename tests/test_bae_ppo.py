@@ -186,6 +186,48 @@ def test_out_of_bounds_predictions_are_clipped_or_not_taken(out_of_bounds):
         BAEPPO("MlpPolicy", env, imagined_out_of_bounds="wrap")
 
 
+def test_imagined_states_stay_within_one_step_of_the_visited_states():
+    horizon = 6
+    buffer, env = _scripted_buffer(2, horizon)
+    # Each step drifts both coordinates by +0.3, as a model's compounding error would.
+    dynamics = ScriptedDynamics(env.observation_space, env.action_space, value=0.3, epistemic=0.0)
+    model = BAEPPO("MlpPolicy", env, dynamics=dynamics, seed=0)
+    visited = th.tensor([[0.0, 0.0], [0.3, 0.3], [0.6, 0.6]])
+    radius = th.tensor([0.35, 0.35])
+    start = th.tensor([[0.0, 0.0], [-2.0, 0.0]])  # the second row starts far from every visited state
+    low, high = th.full((2,), -10.0), th.full((2,), 10.0)
+    imagine(model.policy, dynamics, buffer, start, low, high, aleatoric=False, support=(visited, radius))
+    first = buffer.observations[:, 0]
+    # Up the visited states and one step past the last of them (0.9), then the step to 1.2 is not taken.
+    np.testing.assert_allclose(first[:, 0], [0.0, 0.3, 0.6, 0.9, 0.9, 0.9], atol=1e-5)
+    # Off the support from the start: no step brings it within the radius, so it stays where it starts.
+    np.testing.assert_allclose(buffer.observations[:, 1], np.tile([-2.0, 0.0], (horizon, 1)), atol=1e-5)
+    # Without the support the drift goes on.
+    imagine(model.policy, dynamics, buffer, start, low, high, aleatoric=False)
+    np.testing.assert_allclose(buffer.observations[:, 0, 0], 0.3 * np.arange(horizon), atol=1e-5)
+
+
+def test_support_radius_is_the_largest_one_step_change_in_the_data():
+    env = make_vec_env("sb3_bae/Unichain-v0", n_envs=1, seed=0)
+    model = BAEPPO("MlpPolicy", env, dynamics="ensemble", horizon=4, n_imagined=2, learning_starts=6,
+                   imagined_support_radius=2.0, n_steps=4, batch_size=4, planning_epochs=1, seed=0)  # fmt: skip
+    model.learn(8)
+    dataset = model.transition_dataset
+    visited, radius = model._imagined_support()
+    step = (dataset.next_observations - dataset.observations).abs().max(0).values
+    th.testing.assert_close(dataset.max_step, step)
+    th.testing.assert_close(radius, 2.0 * step)
+    assert visited.shape == (2 * len(dataset), dataset.obs_dim)
+    # The imagined states of the last plan all lie within the radius of a visited state.
+    imagined = th.as_tensor(model.imagined_buffer.observations.reshape(-1, dataset.obs_dim))
+    distance = ((imagined.unsqueeze(1) - visited.unsqueeze(0)).abs() / radius).amax(-1).amin(1)
+    assert bool((distance <= 1.0 + 1e-5).all())
+    assert BAEPPO("MlpPolicy", env, dynamics="ensemble")._imagined_support() is None
+    for bad in (0.0, -1.0, float("inf")):
+        with pytest.raises(ValueError, match="imagined_support_radius"):
+            BAEPPO("MlpPolicy", env, imagined_support_radius=bad)
+
+
 def test_termination_stops_returns_and_restarts_trajectory():
     horizon, gamma = 5, 0.9
     buffer, env = _scripted_buffer(1, horizon, gamma=gamma)

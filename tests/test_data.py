@@ -63,6 +63,8 @@ def test_dataset_stores_raw_transitions_and_grows():
     both = np.concatenate([obs, next_obs])
     np.testing.assert_allclose(dataset.obs_low.numpy(), both.min(0), rtol=1e-6)
     np.testing.assert_allclose(dataset.obs_high.numpy(), both.max(0), rtol=1e-6)
+    np.testing.assert_allclose(dataset.max_step.numpy(), np.abs(next_obs - obs).max(0), rtol=1e-6)
+    np.testing.assert_allclose(dataset.visited_states().numpy(), both, rtol=1e-6)
 
 
 def test_discrete_actions_are_one_column():
@@ -104,7 +106,7 @@ def test_dataset_state_dict_round_trip():
     restored = TransitionDataset(OBS_SPACE, BOX_ACTIONS)
     restored.load_state_dict(dataset.state_dict())
     assert len(restored) == 9
-    for name in ("observations", "actions", "next_observations", "rewards", "obs_low", "obs_high"):
+    for name in ("observations", "actions", "next_observations", "rewards", "obs_low", "obs_high", "max_step"):
         th.testing.assert_close(getattr(restored, name), getattr(dataset, name))
     # Still usable after loading: adding continues where it left off.
     restored.add(*_random_transitions(2, BOX_ACTIONS, seed=1))

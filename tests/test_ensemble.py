@@ -1,5 +1,6 @@
 """Deep ensemble dynamics: batched forward, training, uncertainty, Jensen-Renyi gain, sampling, save/load."""
 
+import contextlib
 import math
 
 import numpy as np
@@ -255,6 +256,28 @@ def test_trajectory_sampling_keeps_each_rows_member_for_a_frozen_block():
     assert not th.allclose(fourth, fifth)
 
 
+def test_mean_sampling_follows_the_members_mean_prediction():
+    model, _ = _fitted_gap_model(n_steps=50)
+    model.member_sampling = "mean"
+    obs, actions = _at(th.linspace(-4.0, 4.0, 64))  # off the data too, where the members disagree
+    means, variances = model.predict_members(obs, actions)
+    for frozen in (False, True):
+        with model.frozen() if frozen else contextlib.nullcontext():
+            consensus, gain = model.step(obs, actions, th.Generator().manual_seed(0), aleatoric=False)
+            drawn, _ = model.step(obs, actions, th.Generator().manual_seed(1), aleatoric=True)
+        th.testing.assert_close(consensus, means.mean(dim=0))
+        th.testing.assert_close(gain, model.information_gain(obs, actions))  # the gain is the members' as ever
+        # With aleatoric noise: the members' mean noise around the consensus, from one normal draw per entry.
+        noise = th.randn(consensus.shape, generator=th.Generator().manual_seed(1))
+        th.testing.assert_close(drawn, consensus + variances.mean(dim=0).sqrt() * noise)
+    # Where the members disagree, a member draw lands on one member's guess, the consensus between them.
+    model.member_sampling = "step"
+    member_draw, _ = model.step(obs, actions, th.Generator().manual_seed(0), aleatoric=False)
+    spread = means.std(dim=0).squeeze(-1)
+    far = spread > spread.median()
+    assert bool(((member_draw - consensus).abs().squeeze(-1)[far] > 0).all())
+
+
 def test_bad_member_sampling_and_measure_are_named():
     space = spaces.Box(-1.0, 1.0, (1,))
     with pytest.raises(ValueError, match="member_sampling"):
@@ -314,3 +337,49 @@ def test_residual_variance_floor_is_the_members_training_error():
     th.testing.assert_close(copy.predict_members(obs, actions)[1], variances)
     with pytest.raises(ValueError, match="variance_floor"):
         EnsembleDynamics(OBS_1D, ACT_1D, variance_floor="constant")
+
+
+def test_randomised_prior_is_fixed_and_added_to_every_members_mean():
+    th.manual_seed(0)
+    plain = EnsembleDynamics(OBS_2D, spaces.Discrete(3), n_members=4, hidden_sizes=(8, 6))
+    th.manual_seed(0)
+    model = EnsembleDynamics(OBS_2D, spaces.Discrete(3), n_members=4, hidden_sizes=(8, 6), prior_scale=2.5)
+    # The default draws no priors, and the trained part starts where the default's does.
+    assert plain.n_prior_layers == 0 and not any(name.startswith("prior_") for name in plain.state_dict())
+    for a, b in zip(plain.parameters(), model.parameters()):
+        assert th.equal(a, b)
+    assert model.prior_weight_0.shape == (4, model.input_dim, 8) and model.prior_weight_2.shape == (4, 6, 2)
+    inputs = th.randn(7, model.input_dim)
+    means, log_vars = model(inputs)
+    plain_means, plain_log_vars = plain(inputs)
+    # An independent forward of member 1's prior: SiLU MLP of the prior buffers.
+    x = inputs
+    for i in range(3):
+        x = x @ getattr(model, f"prior_weight_{i}")[1] + getattr(model, f"prior_bias_{i}")[1][0]
+        if i < 2:
+            x = x * th.sigmoid(x)
+    th.testing.assert_close(means[1], plain_means[1] + 2.5 * x)
+    assert th.equal(log_vars, plain_log_vars)  # the prior moves the means only
+    # Members' priors differ, so they disagree where the trained parts agree.
+    assert bool((model.prior_mean(inputs).var(dim=0) > 0).all())
+
+    # Fitting never changes the priors (buffers, outside the optimiser), and they survive a save/load.
+    priors = {name: buffer.clone() for name, buffer in model.named_buffers() if name.startswith("prior_")}
+    rng = np.random.default_rng(0)
+    dataset = model.make_dataset()
+    dataset.add(rng.uniform(-1, 1, (40, 2)), rng.integers(3, size=40), rng.uniform(-1, 1, (40, 2)))
+    model.fit(dataset, 20)
+    for name, before in priors.items():
+        assert th.equal(getattr(model, name), before)
+    optimised = {id(p) for group in model.optimizer.param_groups for p in group["params"]}
+    assert not any(id(buffer) in optimised for buffer in priors.values())
+    th.manual_seed(1)
+    copy = EnsembleDynamics(OBS_2D, spaces.Discrete(3), n_members=4, hidden_sizes=(8, 6), prior_scale=2.5)
+    copy.load_state_dict(model.state_dict())
+    copy._fit_statistics(dataset)
+    obs, actions = th.zeros(3, 2), th.tensor([0, 1, 2])
+    th.testing.assert_close(copy.predict_members(obs, actions)[0], model.predict_members(obs, actions)[0])
+    with pytest.raises(ValueError, match="prior_scale"):
+        EnsembleDynamics(OBS_1D, ACT_1D, prior_scale=-1.0)
+    with pytest.raises(RuntimeError, match="no prior"):
+        plain.prior_mean(inputs)

@@ -217,6 +217,17 @@ def test_pairwise_information_never_negative_where_jensen_renyi_is():
         assert value.shape == (64,) and bool((value >= 0).all()) and bool((value <= math.log(10) + 1e-12).all())
 
 
+def test_clipped_jensen_renyi_is_the_divergence_where_positive_and_zero_elsewhere():
+    # The same members as above, where the divergence is negative, and far-apart members, where it is positive.
+    agree = (th.zeros(10, 1, 2, dtype=th.float64), th.logspace(-3, 1, 10, dtype=th.float64).view(10, 1, 1).expand(10, 1, 2))
+    apart = (10.0 * th.arange(10.0, dtype=th.float64).view(10, 1, 1).expand(10, 1, 2), th.ones(10, 1, 2, dtype=th.float64))
+    means, variances = (th.cat(pair, dim=1) for pair in zip(agree, apart))
+    divergence = jensen_renyi_divergence(means, variances)
+    assert divergence[0] < 0 < divergence[1]
+    clipped = mixture_information(means, variances, "jensen_renyi_clipped")
+    assert clipped[0].item() == 0.0 and clipped[1].item() == divergence[1].item()
+
+
 def test_pairwise_information_zero_for_identical_members_log_m_far_apart():
     var = th.tensor([[0.1, 0.2], [1.0, 3.0]])
     mean = th.tensor([[0.5, -1.0], [2.0, 0.0]])

@@ -126,6 +126,11 @@ class BAEPPO(PPO):
         from its start state) after a transition whose information gain exceeds this many nats, so
         that the planner is rewarded for reaching where the model cannot predict, not for wandering among the
         model's own inventions past it (``sb3_bae.bae.imagination.imagine``); ``None``: never
+    :param imagined_support_radius: a predicted next state farther from every real state seen so far than this
+        many times the largest one-step change of some dimension in the data is not taken, the trajectory staying
+        where it is: imagination reaches about one step past the visited states (1.0) and no further, so that
+        compounded model errors cannot lead it to states no real one resembles (``support`` in
+        ``sb3_bae.bae.imagination.imagine``); ``None``: no such constraint (the paper)
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     """
 
@@ -182,6 +187,7 @@ class BAEPPO(PPO):
         imagined_reward_bound: float = 1e3,
         imagined_sampling: Literal["predictive", "epistemic"] = "predictive",
         imagined_stop_gain: float | None = None,
+        imagined_support_radius: float | None = None,
         _init_setup_model: bool = True,
     ) -> None:
         if env is not None and not isinstance(env, str):
@@ -230,6 +236,7 @@ class BAEPPO(PPO):
             imagined_obs_margin=imagined_obs_margin,
             imagined_reward_bound=imagined_reward_bound,
             imagined_stop_gain=imagined_stop_gain,
+            imagined_support_radius=imagined_support_radius,
         )
         if not (callable(extrinsic_reward) or extrinsic_reward in ("none", "learned")):
             raise ValueError(f"extrinsic_reward must be 'none', 'learned' or a callable, got {extrinsic_reward!r}")
@@ -274,6 +281,7 @@ class BAEPPO(PPO):
         self.imagined_reward_bound = float(imagined_reward_bound)
         self.imagined_sampling = imagined_sampling
         self.imagined_stop_gain = None if imagined_stop_gain is None else float(imagined_stop_gain)
+        self.imagined_support_radius = None if imagined_support_radius is None else float(imagined_support_radius)
         self.transition_dataset: TransitionDataset | None = None
         # Cumulative wall-clock seconds of each planning phase, for experiments and logs.
         self.timings = {"fit": 0.0, "imagine": 0.0, "update": 0.0}
@@ -405,6 +413,14 @@ class BAEPPO(PPO):
         per_env[:, self.n_imagined - n_from_data :] = drawn.view(self.n_envs, n_from_data, -1)
         return start_obs
 
+    def _imagined_support(self) -> tuple[th.Tensor, th.Tensor] | None:
+        """The visited states and the radius around them that imagined states must stay within, if any."""
+        if self.imagined_support_radius is None:
+            return None
+        assert self.transition_dataset is not None
+        radius = self.imagined_support_radius * self.transition_dataset.max_step
+        return self.transition_dataset.visited_states(), radius
+
     def _imagine(self) -> tuple[RolloutBuffer, ImaginationStats]:
         horizon = self.current_horizon()
         buffer = self._imagined_buffer(horizon)
@@ -425,6 +441,7 @@ class BAEPPO(PPO):
             aleatoric=self.imagined_sampling == "predictive",
             out_of_bounds=self.imagined_out_of_bounds,
             stop_gain=self.imagined_stop_gain,
+            support=self._imagined_support(),
         )
         self._last_imagined_buffer = buffer
         return buffer, stats
@@ -745,3 +762,8 @@ def _check_arguments(**arguments: Any) -> None:
         not isinstance(stop_gain, (int, float, np.number)) or not math.isfinite(float(stop_gain)) or stop_gain <= 0
     ):
         raise ValueError(f"imagined_stop_gain must be a finite number > 0 or None, got {stop_gain!r}")
+    radius = arguments["imagined_support_radius"]
+    if radius is not None and (
+        not isinstance(radius, (int, float, np.number)) or not math.isfinite(float(radius)) or radius <= 0
+    ):
+        raise ValueError(f"imagined_support_radius must be a finite number > 0 or None, got {radius!r}")

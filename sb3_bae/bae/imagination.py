@@ -86,6 +86,12 @@ def spread_states(states: th.Tensor, n: int, max_candidates: int = 2048) -> th.T
     return candidates[th.tensor(chosen)]
 
 
+def _off_support(states: th.Tensor, visited: th.Tensor, inverse_radius: th.Tensor) -> th.Tensor:
+    """``(batch, 1)``: whether each state lies farther than the radius, in some dimension, from every visited one."""
+    distance = ((states.unsqueeze(1) - visited.unsqueeze(0)).abs() * inverse_radius).amax(dim=-1)
+    return (distance.amin(dim=1) > 1.0).unsqueeze(-1)
+
+
 def _first_false(flags: th.Tensor) -> int:
     return int(th.nonzero(~flags)[0, 0])
 
@@ -105,6 +111,7 @@ def imagine(
     aleatoric: bool = True,
     out_of_bounds: Literal["clip", "stay"] = "clip",
     stop_gain: float | None = None,
+    support: tuple[th.Tensor, th.Tensor] | None = None,
 ) -> ImaginationStats:
     """
     Fill ``buffer`` with ``buffer.n_envs`` imagined trajectories of ``buffer.buffer_size`` steps.
@@ -141,6 +148,13 @@ def imagine(
         a transition the model cannot predict is the model's own invention, and a planner that could keep
         collecting gain there learns to wander in it (e.g. off the set of states that the dynamics can reach)
         instead of going to where the unknown begins. ``None``: never
+    :param support: ``(visited_states (N, obs_dim), radius (obs_dim,))``: a predicted next state that lies
+        farther than ``radius`` (in some dimension) from every visited state is not taken, the trajectory
+        staying at its current state (the transition is still rewarded with its gain). With the largest one-step
+        change seen as the radius, imagination reaches one step past the visited states and no further: a
+        model's small errors, compounded step after step, cannot carry a trajectory to states that no real one
+        resembles (e.g. off the curve that the observations lie on), where the model is most uncertain and
+        the planner would be rewarded for its own invention. ``None``: no such constraint
     :return: statistics of the imagined batch
     """
     if out_of_bounds not in ("clip", "stay"):
@@ -168,6 +182,9 @@ def imagine(
     model_device = dynamics.device
     # Hoisted out of the loop: the action bounds do not change while imagining.
     bounds = action_bounds(policy, th.float32, device)
+    if support is not None:
+        visited = support[0].to(device, th.float32)
+        inverse_radius = 1.0 / support[1].to(device, th.float32).clamp_min(1e-6)
     # Whether trajectories can end before the horizon (and restart from their start state).
     ending = termination_fn is not None or stop_gain is not None
     with th.no_grad(), dynamics.frozen():
@@ -184,6 +201,10 @@ def imagine(
                 # A non-finite prediction is kept, so that the checks after the loop name it.
                 outside &= th.isfinite(next_obs).all(dim=-1, keepdim=True)
                 next_obs = th.where(outside, obs, next_obs)
+            if support is not None:
+                off_support = _off_support(next_obs, visited, inverse_radius)
+                off_support &= th.isfinite(next_obs).all(dim=-1, keepdim=True)
+                next_obs = th.where(off_support, obs, next_obs)
             # Checked after the loop (a check here would synchronise at every step), on the bounded state as in
             # the stored states: NaN survives the bounds, an infinite prediction does not. Without endings it
             # shows in the next stored state; a restart would hide it, so then it is recorded here.

@@ -154,7 +154,9 @@ class TransitionDataset:
 
     Storage grows by doubling, so adding one transition per real step costs amortised O(1) instead of a copy
     of everything. The dataset also keeps the range of every state seen so far (``obs_low`` / ``obs_high``,
-    starts and next states), which BAEPPO bounds imagination with, updated on every ``add``.
+    starts and next states), which BAEPPO bounds imagination with, and the largest change of each dimension
+    in one transition (``max_step``), which measures how far from the visited states one step can reach;
+    both are updated on every ``add``.
 
     :param observation_space: flat Box observation space
     :param action_space: Discrete or Box action space
@@ -184,6 +186,7 @@ class TransitionDataset:
         self._size = 0
         self.obs_low = th.full((self.obs_dim,), math.inf, dtype=dtype)
         self.obs_high = th.full((self.obs_dim,), -math.inf, dtype=dtype)
+        self.max_step = th.zeros(self.obs_dim, dtype=dtype)
 
     def __len__(self) -> int:
         return self._size
@@ -243,6 +246,11 @@ class TransitionDataset:
         both = th.cat([obs_t, next_t])
         self.obs_low = th.minimum(self.obs_low, both.min(0).values)
         self.obs_high = th.maximum(self.obs_high, both.max(0).values)
+        self.max_step = th.maximum(self.max_step, (next_t - obs_t).abs().max(0).values)
+
+    def visited_states(self) -> th.Tensor:
+        """Every state seen, starts and next states, ``(2 n, obs_dim)`` (a new tensor; rows may repeat)."""
+        return th.cat([self.observations, self.next_observations])
 
     _STORAGE = ("_observations", "_actions", "_next_observations", "_rewards")
 
@@ -269,6 +277,8 @@ class TransitionDataset:
         self._size = n
         self.obs_low = th.full((self.obs_dim,), math.inf, dtype=self.dtype)
         self.obs_high = th.full((self.obs_dim,), -math.inf, dtype=self.dtype)
+        self.max_step = th.zeros(self.obs_dim, dtype=self.dtype)
         if n:
-            both = th.cat([self.observations, self.next_observations])
+            both = self.visited_states()
             self.obs_low, self.obs_high = both.min(0).values, both.max(0).values
+            self.max_step = (self.next_observations - self.observations).abs().max(0).values

@@ -44,11 +44,17 @@ class EnsembleDynamics(DynamicsModel):
     :param activation: hidden activation (module class); SiLU (swish) as in PETS and MAX
     :param information_measure: how the members' disagreement becomes an information gain, one of
         ``MIXTURE_INFORMATION_MEASURES`` (``sb3_bae.exploration.information_gain.mixture_information``):
-        ``"jensen_renyi"`` (MAX, the paper), ``"pairwise_kl"``, ``"pairwise_bhattacharyya"`` or
+        ``"jensen_renyi"`` (MAX, the paper), ``"jensen_renyi_clipped"`` (no negative gain), ``"pairwise_kl"``,
+        ``"pairwise_bhattacharyya"`` or
         ``"moment_matched"``, the Gaussian gain of eq. 3 on the mixture's moments, as the GP models compute it
     :param member_sampling: which member draws an imagined next state: ``"step"``, a uniformly chosen member at
         every step (the mixture, step by step); ``"trajectory"``, one member per imagined trajectory (row) for a
-        whole ``frozen()`` block, as PETS' TS-inf, so that each trajectory follows one consistent model
+        whole ``frozen()`` block, as PETS' TS-inf, so that each trajectory follows one consistent model;
+        ``"mean"``, no member: the members' mean prediction (with the members' mean noise variance when drawing
+        aleatoric noise), so that an imagined trajectory follows what the ensemble agrees on rather than one
+        member's guess where they disagree: on noiseless dynamics, per-step member draws add up to a random
+        walk away from the states that can occur (e.g. off the curve that every observation lies on), where the
+        members disagree most and the imagined gain is the planner's own invention
     :param variance_floor: the least variance a prediction may carry: ``"learned"``, the learned soft minimum
         only; ``"residual"``, also the members' mean squared error on the training data (per output, set at
         every ``fit``), so that on noiseless dynamics the members' residual fitting error, which more data would
@@ -73,6 +79,7 @@ class EnsembleDynamics(DynamicsModel):
         information_measure: str = "jensen_renyi",
         member_sampling: str = "step",
         variance_floor: str = "learned",
+        prior_scale: float = 0.0,
     ) -> None:
         super().__init__(observation_space, action_space, learning_rate=learning_rate)
         if n_members < 1:
@@ -85,14 +92,17 @@ class EnsembleDynamics(DynamicsModel):
             raise ValueError(f"min_log_var ({min_log_var}) must be below max_log_var ({max_log_var})")
         if information_measure not in MIXTURE_INFORMATION_MEASURES:
             raise ValueError(f"information_measure must be one of {MIXTURE_INFORMATION_MEASURES}, got {information_measure!r}")
-        if member_sampling not in ("step", "trajectory"):
-            raise ValueError(f"member_sampling must be 'step' or 'trajectory', got {member_sampling!r}")
+        if member_sampling not in ("step", "trajectory", "mean"):
+            raise ValueError(f"member_sampling must be 'step', 'trajectory' or 'mean', got {member_sampling!r}")
         if variance_floor not in ("learned", "residual"):
             raise ValueError(f"variance_floor must be 'learned' or 'residual', got {variance_floor!r}")
+        if not prior_scale >= 0:
+            raise ValueError(f"prior_scale must be non-negative, got {prior_scale!r}")
         self.n_members = n_members
         self.information_measure = information_measure
         self.member_sampling = member_sampling
         self.variance_floor = variance_floor
+        self.prior_scale = prior_scale
         # The member of each imagined trajectory, drawn at the first step of a frozen block (trajectory sampling).
         self._trajectory_members: th.Tensor | None = None
         # ``(weight, bias)`` per layer, read out of the parameter lists once per frozen block (the imagined step).
@@ -113,6 +123,14 @@ class EnsembleDynamics(DynamicsModel):
             bound = 1.0 / math.sqrt(fan_in)
             self.weights.append(nn.Parameter(th.empty(n_members, fan_in, fan_out).uniform_(-bound, bound)))
             self.biases.append(nn.Parameter(th.empty(n_members, 1, fan_out).uniform_(-bound, bound)))
+        # The randomised priors are buffers (saved, never trained), drawn only when used so that the default
+        # ensemble's initialisation consumes the same random numbers as without the option.
+        self.n_prior_layers = len(sizes) - 1 if prior_scale > 0 else 0
+        prior_sizes = [self.input_dim, *self.hidden_sizes, self.obs_dim]
+        for i, (fan_in, fan_out) in enumerate(itertools.pairwise(prior_sizes[: self.n_prior_layers + 1])):
+            bound = 1.0 / math.sqrt(fan_in)
+            self.register_buffer(f"prior_weight_{i}", th.empty(n_members, fan_in, fan_out).uniform_(-bound, bound))
+            self.register_buffer(f"prior_bias_{i}", th.empty(n_members, 1, fan_out).uniform_(-bound, bound))
         self.max_log_var = nn.Parameter(th.full((self.obs_dim,), float(max_log_var)))
         self.min_log_var = nn.Parameter(th.full((self.obs_dim,), float(min_log_var)))
         # log of the members' mean squared training error per output (normalised units); -inf: no floor yet.
@@ -135,11 +153,29 @@ class EnsembleDynamics(DynamicsModel):
             if i < n_layers - 1:
                 x = self.activation(x)
         mean, raw_log_var = x.split(self.obs_dim, dim=-1)
+        if self.n_prior_layers:
+            mean = mean + self.prior_scale * self.prior_mean(inputs)
         # Soft clamp between the learned bounds (PETS, appendix A.1): smooth, so gradients never vanish. The result
         # lies in [min, max + softplus(min - max)], the excess (e^-(max - min)) being negligible.
         log_var = self.max_log_var - nn.functional.softplus(self.max_log_var - raw_log_var)
         log_var = self.min_log_var + nn.functional.softplus(log_var - self.min_log_var)
         return mean, log_var
+
+    def prior_mean(self, inputs: th.Tensor) -> th.Tensor:
+        """
+        Every member's randomised prior function (see ``prior_scale``), unscaled.
+
+        :param inputs: normalised inputs as in ``forward``
+        :return: ``(n_members, batch, obs_dim)``
+        """
+        if not self.n_prior_layers:
+            raise RuntimeError("this ensemble has no prior functions (prior_scale=0)")
+        x = inputs.expand(self.n_members, *inputs.shape) if inputs.dim() == 2 else inputs
+        for i in range(self.n_prior_layers):
+            x = th.baddbmm(getattr(self, f"prior_bias_{i}"), x, getattr(self, f"prior_weight_{i}"))
+            if i < self.n_prior_layers - 1:
+                x = self.activation(x)
+        return x
 
     def _member_indices(self, n: int) -> th.Tensor:
         """One ordering of the data per member, ``(n_members, n)``: a bootstrap resample or a permutation."""
@@ -244,7 +280,8 @@ class EnsembleDynamics(DynamicsModel):
     ) -> tuple[th.Tensor, th.Tensor]:
         """
         One imagined step from a single forward pass: a draw from the mixture (a member per row, chosen as
-        ``member_sampling`` says, then its Gaussian) and the information gain of ``(s, a)``
+        ``member_sampling`` says, then its Gaussian), or from the members' mean prediction
+        (``member_sampling="mean"``), and the information gain of ``(s, a)``
         (``information_measure``).
 
         :param obs: ``(batch, obs_dim)``
@@ -254,6 +291,13 @@ class EnsembleDynamics(DynamicsModel):
         :return: ``(next_obs (batch, obs_dim), information_gain (batch,))``
         """
         means, variances = self.predict_members(obs, actions)
+        gain = mixture_information(means, variances, self.information_measure)
+        if self.member_sampling == "mean":
+            next_obs = means.mean(dim=0)
+            if aleatoric:
+                noise = th.randn(next_obs.shape, generator=generator, dtype=means.dtype, device=means.device)
+                next_obs = next_obs + variances.mean(dim=0).sqrt() * noise
+            return next_obs, gain
         batch = means.shape[1]
         member = self._members_for(batch, generator)
         rows = th.arange(batch, device=means.device)
@@ -261,4 +305,4 @@ class EnsembleDynamics(DynamicsModel):
         next_obs = means[member, rows]
         if aleatoric:
             next_obs = next_obs + variances[member, rows].sqrt() * noise
-        return next_obs, mixture_information(means, variances, self.information_measure)
+        return next_obs, gain

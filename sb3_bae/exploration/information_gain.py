@@ -18,7 +18,13 @@ __all__ = [
 ]
 
 #: The information measures of a Gaussian mixture's members that ``mixture_information`` computes.
-MIXTURE_INFORMATION_MEASURES = ("jensen_renyi", "pairwise_kl", "pairwise_bhattacharyya", "moment_matched")
+MIXTURE_INFORMATION_MEASURES = (
+    "jensen_renyi",
+    "jensen_renyi_clipped",
+    "pairwise_kl",
+    "pairwise_bhattacharyya",
+    "moment_matched",
+)
 
 
 def gaussian_information_gain(epistemic_var: th.Tensor, aleatoric_var: th.Tensor) -> th.Tensor:
@@ -127,12 +133,18 @@ def mixture_information(means: th.Tensor, variances: th.Tensor, measure: str = "
 
     :param means: member means, shape ``(n_members, ..., obs_dim)``
     :param variances: member variances, same shape
-    :param measure: ``"jensen_renyi"`` (MAX, the paper), ``"pairwise_kl"`` and ``"pairwise_bhattacharyya"``
-        (``pairwise_distance_information``), or ``"moment_matched"`` (``moment_matched_information``)
+    :param measure: ``"jensen_renyi"`` (MAX, the paper), ``"jensen_renyi_clipped"`` (the divergence where it is
+        positive, 0 where it is negative: there the members agree on the mean and differ only in their variances,
+        which says nothing about where the next state lies, yet a negative reward would wall the agent off from
+        whatever lies behind such transitions, e.g. at the frontier of a noiseless chain), ``"pairwise_kl"`` and
+        ``"pairwise_bhattacharyya"`` (``pairwise_distance_information``), or ``"moment_matched"``
+        (``moment_matched_information``)
     :return: value per transition, shape ``(...)``
     """
     if measure == "jensen_renyi":
         return jensen_renyi_divergence(means, variances)
+    if measure == "jensen_renyi_clipped":
+        return jensen_renyi_divergence(means, variances).clamp_min(0.0)
     if measure == "pairwise_kl":
         return pairwise_distance_information(means, variances, "kl")
     if measure == "pairwise_bhattacharyya":
