@@ -205,27 +205,44 @@ def test_imagined_states_stay_within_one_step_of_the_visited_states():
     # Without the support the drift goes on.
     imagine(model.policy, dynamics, buffer, start, low, high, aleatoric=False)
     np.testing.assert_allclose(buffer.observations[:, 0, 0], 0.3 * np.arange(horizon), atol=1e-5)
+    # A dimension with a zero radius (it never changed within a transition) is not constrained.
+    imagine(model.policy, dynamics, buffer, start, low, high, aleatoric=False, support=(visited, th.tensor([0.35, 0.0])))
+    np.testing.assert_allclose(buffer.observations[:, 0, 1], 0.3 * np.minimum(np.arange(horizon), 3), atol=1e-5)
+    with pytest.raises(ValueError, match="visited states"):
+        imagine(model.policy, dynamics, buffer, start, low, high, support=(th.zeros(0, 2), radius))
+    with pytest.raises(ValueError, match="radius"):
+        imagine(model.policy, dynamics, buffer, start, low, high, support=(visited, th.tensor([0.35, -1.0])))
 
 
 def test_support_radius_is_the_largest_one_step_change_in_the_data():
-    env = make_vec_env("sb3_bae/Unichain-v0", n_envs=1, seed=0)
-    model = BAEPPO("MlpPolicy", env, dynamics="ensemble", horizon=4, n_imagined=2, learning_starts=6,
-                   imagined_support_radius=2.0, n_steps=4, batch_size=4, planning_epochs=1, seed=0)  # fmt: skip
-    model.learn(8)
+    def plan_with(radius):
+        env = make_vec_env("sb3_bae/Unichain-v0", n_envs=1, seed=0)
+        model = BAEPPO("MlpPolicy", env, dynamics="ensemble", horizon=20, n_imagined=4, learning_starts=6,
+                       imagined_support_radius=radius, n_steps=4, batch_size=4, planning_epochs=1, seed=0)  # fmt: skip
+        model.learn(8)
+        return model
+
+    model = plan_with(0.5)
     dataset = model.transition_dataset
     visited, radius = model._imagined_support()
     step = (dataset.next_observations - dataset.observations).abs().max(0).values
     th.testing.assert_close(dataset.max_step, step)
-    th.testing.assert_close(radius, 2.0 * step)
-    assert visited.shape == (2 * len(dataset), dataset.obs_dim)
-    # The imagined states of the last plan all lie within the radius of a visited state.
-    imagined = th.as_tensor(model.imagined_buffer.observations.reshape(-1, dataset.obs_dim))
-    distance = ((imagined.unsqueeze(1) - visited.unsqueeze(0)).abs() / radius).amax(-1).amin(1)
-    assert bool((distance <= 1.0 + 1e-5).all())
-    assert BAEPPO("MlpPolicy", env, dynamics="ensemble")._imagined_support() is None
+    th.testing.assert_close(radius, 0.5 * step)
+    th.testing.assert_close(visited, th.unique(th.cat([dataset.observations, dataset.next_observations]), dim=0))
+
+    def farthest_from_the_visited_states(model) -> float:
+        imagined = th.as_tensor(model.imagined_buffer.observations.reshape(-1, dataset.obs_dim))
+        return float(((imagined.unsqueeze(1) - visited.unsqueeze(0)).abs() / radius).amax(-1).amin(1).max())
+
+    # With the support every imagined state lies within the radius of a visited one; without it, on the same
+    # data and seed, some do not.
+    assert farthest_from_the_visited_states(model) <= 1.0 + 1e-5
+    unconstrained = plan_with(None)
+    assert unconstrained._imagined_support() is None
+    assert farthest_from_the_visited_states(unconstrained) > 1.5
     for bad in (0.0, -1.0, float("inf")):
         with pytest.raises(ValueError, match="imagined_support_radius"):
-            BAEPPO("MlpPolicy", env, imagined_support_radius=bad)
+            BAEPPO("MlpPolicy", model.env, imagined_support_radius=bad)
 
 
 def test_termination_stops_returns_and_restarts_trajectory():

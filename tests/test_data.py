@@ -1,5 +1,7 @@
 """Transition storage, action encoding, normalisation and input checks (``sb3_bae.dynamics.data``)."""
 
+import pickle
+
 import numpy as np
 import pytest
 import torch as th
@@ -64,7 +66,23 @@ def test_dataset_stores_raw_transitions_and_grows():
     np.testing.assert_allclose(dataset.obs_low.numpy(), both.min(0), rtol=1e-6)
     np.testing.assert_allclose(dataset.obs_high.numpy(), both.max(0), rtol=1e-6)
     np.testing.assert_allclose(dataset.max_step.numpy(), np.abs(next_obs - obs).max(0), rtol=1e-6)
-    np.testing.assert_allclose(dataset.visited_states().numpy(), both, rtol=1e-6)
+    np.testing.assert_allclose(dataset.visited_states().numpy(), np.unique(both, axis=0), rtol=1e-6)
+
+
+def test_dataset_pickled_without_newer_summaries_recomputes_them():
+    # BAEPPO.save pickles the dataset whole: one saved before max_step existed must load and keep growing.
+    dataset = TransitionDataset(OBS_SPACE, BOX_ACTIONS)
+    dataset.add(*_random_transitions(7, BOX_ACTIONS))
+    state = dict(dataset.__dict__)
+    del state["max_step"]
+    old = TransitionDataset.__new__(TransitionDataset)
+    old.__setstate__(state)
+    th.testing.assert_close(old.max_step, dataset.max_step)
+    old.add(*_random_transitions(2, BOX_ACTIONS, seed=1))
+    assert len(old) == 9
+    restored = pickle.loads(pickle.dumps(dataset))
+    for name in ("obs_low", "obs_high", "max_step"):
+        th.testing.assert_close(getattr(restored, name), getattr(dataset, name))
 
 
 def test_discrete_actions_are_one_column():

@@ -278,6 +278,17 @@ def test_mean_sampling_follows_the_members_mean_prediction():
     assert bool(((member_draw - consensus).abs().squeeze(-1)[far] > 0).all())
 
 
+def test_clipped_divergence_is_the_ensembles_gain_where_positive():
+    model, _ = _fitted_gap_model(n_steps=50)
+    obs, actions = _at(th.linspace(-4.0, 4.0, 64))
+    divergence = model.information_gain(obs, actions)
+    model.information_measure = "jensen_renyi_clipped"
+    clipped = model.information_gain(obs, actions)
+    assert th.equal(clipped, divergence.clamp_min(0.0))
+    with model.frozen():
+        assert th.equal(model.step(obs, actions, th.Generator().manual_seed(0))[1], clipped)
+
+
 def test_bad_member_sampling_and_measure_are_named():
     space = spaces.Box(-1.0, 1.0, (1,))
     with pytest.raises(ValueError, match="member_sampling"):

@@ -150,7 +150,8 @@ def imagine(
         instead of going to where the unknown begins. ``None``: never
     :param support: ``(visited_states (N, obs_dim), radius (obs_dim,))``: a predicted next state that lies
         farther than ``radius`` (in some dimension) from every visited state is not taken, the trajectory
-        staying at its current state (the transition is still rewarded with its gain). With the largest one-step
+        staying at its current state (the transition is still rewarded with its gain); a dimension whose radius
+        is 0 (it never changed within a transition) is not constrained. With the largest one-step
         change seen as the radius, imagination reaches one step past the visited states and no further: a
         model's small errors, compounded step after step, cannot carry a trajectory to states that no real one
         resembles (e.g. off the curve that the observations lie on), where the model is most uncertain and
@@ -183,8 +184,13 @@ def imagine(
     # Hoisted out of the loop: the action bounds do not change while imagining.
     bounds = action_bounds(policy, th.float32, device)
     if support is not None:
-        visited = support[0].to(device, th.float32)
-        inverse_radius = 1.0 / support[1].to(device, th.float32).clamp_min(1e-6)
+        visited, radius = support[0].to(device, th.float32), support[1].to(device, th.float32)
+        obs_dim = start_obs.shape[1]
+        if visited.ndim != 2 or visited.shape[0] == 0 or visited.shape[1] != obs_dim:
+            raise ValueError(f"support needs visited states of shape (N >= 1, {obs_dim}), got {tuple(visited.shape)}")
+        if radius.shape != (obs_dim,) or not bool((radius >= 0).all()):
+            raise ValueError(f"support needs a non-negative radius of shape ({obs_dim},), got {radius}")
+        inverse_radius = th.where(radius > 0, 1.0 / radius, th.zeros_like(radius))
     # Whether trajectories can end before the horizon (and restart from their start state).
     ending = termination_fn is not None or stop_gain is not None
     with th.no_grad(), dynamics.frozen():

@@ -249,8 +249,23 @@ class TransitionDataset:
         self.max_step = th.maximum(self.max_step, (next_t - obs_t).abs().max(0).values)
 
     def visited_states(self) -> th.Tensor:
-        """Every state seen, starts and next states, ``(2 n, obs_dim)`` (a new tensor; rows may repeat)."""
-        return th.cat([self.observations, self.next_observations])
+        """Every distinct state seen, starts and next states, ``(m, obs_dim)`` with ``m <= 2 n`` (a new tensor)."""
+        return th.unique(th.cat([self.observations, self.next_observations]), dim=0)
+
+    def _recompute_summaries(self) -> None:
+        """``obs_low``, ``obs_high`` and ``max_step`` from the stored rows."""
+        self.obs_low = th.full((self.obs_dim,), math.inf, dtype=self.dtype)
+        self.obs_high = th.full((self.obs_dim,), -math.inf, dtype=self.dtype)
+        self.max_step = th.zeros(self.obs_dim, dtype=self.dtype)
+        if self._size:
+            both = th.cat([self.observations, self.next_observations])
+            self.obs_low, self.obs_high = both.min(0).values, both.max(0).values
+            self.max_step = (self.next_observations - self.observations).abs().max(0).values
+
+    def __setstate__(self, state: dict) -> None:
+        # A dataset pickled by an older version (BAEPPO.save pickles it whole) may lack newer summaries.
+        self.__dict__.update(state)
+        self._recompute_summaries()
 
     _STORAGE = ("_observations", "_actions", "_next_observations", "_rewards")
 
@@ -275,10 +290,4 @@ class TransitionDataset:
         for name in self._STORAGE:
             getattr(self, name)[:n] = state[name.lstrip("_")]
         self._size = n
-        self.obs_low = th.full((self.obs_dim,), math.inf, dtype=self.dtype)
-        self.obs_high = th.full((self.obs_dim,), -math.inf, dtype=self.dtype)
-        self.max_step = th.zeros(self.obs_dim, dtype=self.dtype)
-        if n:
-            both = self.visited_states()
-            self.obs_low, self.obs_high = both.min(0).values, both.max(0).values
-            self.max_step = (self.next_observations - self.observations).abs().max(0).values
+        self._recompute_summaries()

@@ -2,6 +2,7 @@
 
 import itertools
 import math
+import numbers
 from collections.abc import Iterator
 from contextlib import AbstractContextManager, contextmanager
 
@@ -59,6 +60,14 @@ class EnsembleDynamics(DynamicsModel):
         only; ``"residual"``, also the members' mean squared error on the training data (per output, set at
         every ``fit``), so that on noiseless dynamics the members' residual fitting error, which more data would
         not remove, is not read as disagreement (training is unchanged; only predictions are floored)
+    :param prior_scale: weight of each member's randomised prior function (Osband et al., 2018): a fixed MLP of
+        the members' shape, drawn at construction and never trained, whose output times ``prior_scale`` is added
+        to the member's mean (both in the normalised units of the model's inputs and targets, which every
+        ``fit`` resets from the data). The trained part learns the data minus its prior, so on the data the
+        members agree as before, while away from it they differ as random networks do: trained networks that
+        share an architecture and data tend to extrapolate alike, and then nothing beyond the data looks worth
+        learning. 0: no prior (the paper's ensemble); not saved in the state dict, so a model loaded from one
+        must be built with the same scale
     """
 
     def __init__(
@@ -96,13 +105,13 @@ class EnsembleDynamics(DynamicsModel):
             raise ValueError(f"member_sampling must be 'step', 'trajectory' or 'mean', got {member_sampling!r}")
         if variance_floor not in ("learned", "residual"):
             raise ValueError(f"variance_floor must be 'learned' or 'residual', got {variance_floor!r}")
-        if not prior_scale >= 0:
-            raise ValueError(f"prior_scale must be non-negative, got {prior_scale!r}")
+        if isinstance(prior_scale, bool) or not isinstance(prior_scale, numbers.Real) or not 0 <= prior_scale < math.inf:
+            raise ValueError(f"prior_scale must be a finite number >= 0, got {prior_scale!r}")
         self.n_members = n_members
         self.information_measure = information_measure
         self.member_sampling = member_sampling
         self.variance_floor = variance_floor
-        self.prior_scale = prior_scale
+        self.prior_scale = float(prior_scale)
         # The member of each imagined trajectory, drawn at the first step of a frozen block (trajectory sampling).
         self._trajectory_members: th.Tensor | None = None
         # ``(weight, bias)`` per layer, read out of the parameter lists once per frozen block (the imagined step).
