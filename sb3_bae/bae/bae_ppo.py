@@ -757,13 +757,9 @@ def _check_arguments(**arguments: Any) -> None:
         raise ValueError(f"planning_ent_coef must be >= 0, got {arguments['planning_ent_coef']}")
     if arguments["imagined_reward_bound"] <= 0:
         raise ValueError(f"imagined_reward_bound must be > 0, got {arguments['imagined_reward_bound']}")
-    stop_gain = arguments["imagined_stop_gain"]
-    if stop_gain is not None and (
-        not isinstance(stop_gain, (int, float, np.number)) or not math.isfinite(float(stop_gain)) or stop_gain <= 0
-    ):
-        raise ValueError(f"imagined_stop_gain must be a finite number > 0 or None, got {stop_gain!r}")
-    radius = arguments["imagined_support_radius"]
-    if radius is not None and (
-        not isinstance(radius, (int, float, np.number)) or not math.isfinite(float(radius)) or radius <= 0
-    ):
-        raise ValueError(f"imagined_support_radius must be a finite number > 0 or None, got {radius!r}")
+    for name in ("imagined_stop_gain", "imagined_support_radius"):
+        value = arguments[name]
+        if value is not None and (
+            not isinstance(value, (int, float, np.number)) or not math.isfinite(float(value)) or value <= 0
+        ):
+            raise ValueError(f"{name} must be a finite number > 0 or None, got {value!r}")

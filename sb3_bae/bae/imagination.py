@@ -200,17 +200,19 @@ def imagine(
             model_actions = to_env_actions(policy, actions, bounds)
             next_obs, gain = dynamics.step(obs.to(model_device), model_actions.to(model_device), aleatoric=aleatoric)
             next_obs, gain = next_obs.to(device, th.float32), gain.to(device, th.float32)
+            # Rows whose predicted step is not taken: the trajectory stays at its current state.
+            rejected = None
             if out_of_bounds == "clip":
                 next_obs = th.maximum(th.minimum(next_obs, obs_high), obs_low)
             else:
-                outside = ((next_obs < obs_low) | (next_obs > obs_high)).any(dim=-1, keepdim=True)
-                # A non-finite prediction is kept, so that the checks after the loop name it.
-                outside &= th.isfinite(next_obs).all(dim=-1, keepdim=True)
-                next_obs = th.where(outside, obs, next_obs)
+                rejected = ((next_obs < obs_low) | (next_obs > obs_high)).any(dim=-1, keepdim=True)
             if support is not None:
                 off_support = _off_support(next_obs, visited, inverse_radius)
-                off_support &= th.isfinite(next_obs).all(dim=-1, keepdim=True)
-                next_obs = th.where(off_support, obs, next_obs)
+                rejected = off_support if rejected is None else rejected | off_support
+            if rejected is not None:
+                # A non-finite prediction is kept, so that the checks after the loop name it.
+                rejected &= th.isfinite(next_obs).all(dim=-1, keepdim=True)
+                next_obs = th.where(rejected, obs, next_obs)
             # Checked after the loop (a check here would synchronise at every step), on the bounded state as in
             # the stored states: NaN survives the bounds, an infinite prediction does not. Without endings it
             # shows in the next stored state; a restart would hide it, so then it is recorded here.

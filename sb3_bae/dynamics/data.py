@@ -243,10 +243,14 @@ class TransitionDataset:
         if rewards is not None:
             self._rewards[rows] = th.as_tensor(np.asarray(rewards, dtype=np.float64)).reshape(n).to(self.dtype)
         self._size += n
-        both = th.cat([obs_t, next_t])
+        self._include_in_summaries(obs_t, next_t)
+
+    def _include_in_summaries(self, obs: th.Tensor, next_obs: th.Tensor) -> None:
+        """Widen ``obs_low``, ``obs_high`` and ``max_step`` by a batch of transitions (at least one)."""
+        both = th.cat([obs, next_obs])
         self.obs_low = th.minimum(self.obs_low, both.min(0).values)
         self.obs_high = th.maximum(self.obs_high, both.max(0).values)
-        self.max_step = th.maximum(self.max_step, (next_t - obs_t).abs().max(0).values)
+        self.max_step = th.maximum(self.max_step, (next_obs - obs).abs().max(0).values)
 
     def visited_states(self) -> th.Tensor:
         """Every distinct state seen, starts and next states, ``(m, obs_dim)`` with ``m <= 2 n`` (a new tensor)."""
@@ -258,9 +262,7 @@ class TransitionDataset:
         self.obs_high = th.full((self.obs_dim,), -math.inf, dtype=self.dtype)
         self.max_step = th.zeros(self.obs_dim, dtype=self.dtype)
         if self._size:
-            both = th.cat([self.observations, self.next_observations])
-            self.obs_low, self.obs_high = both.min(0).values, both.max(0).values
-            self.max_step = (self.next_observations - self.observations).abs().max(0).values
+            self._include_in_summaries(self.observations, self.next_observations)
 
     def __setstate__(self, state: dict) -> None:
         # A dataset pickled by an older version (BAEPPO.save pickles it whole) may lack newer summaries.

@@ -127,19 +127,17 @@ class EnsembleDynamics(DynamicsModel):
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
         for fan_in, fan_out in itertools.pairwise(sizes):
-            # nn.Linear's default initialisation, drawn independently per member: the diversity between members
-            # at initialisation is what makes them disagree away from the data.
-            bound = 1.0 / math.sqrt(fan_in)
-            self.weights.append(nn.Parameter(th.empty(n_members, fan_in, fan_out).uniform_(-bound, bound)))
-            self.biases.append(nn.Parameter(th.empty(n_members, 1, fan_out).uniform_(-bound, bound)))
+            weight, bias = self._initial_layer(fan_in, fan_out)
+            self.weights.append(nn.Parameter(weight))
+            self.biases.append(nn.Parameter(bias))
         # The randomised priors are buffers (saved, never trained), drawn only when used so that the default
         # ensemble's initialisation consumes the same random numbers as without the option.
         self.n_prior_layers = len(sizes) - 1 if prior_scale > 0 else 0
         prior_sizes = [self.input_dim, *self.hidden_sizes, self.obs_dim]
         for i, (fan_in, fan_out) in enumerate(itertools.pairwise(prior_sizes[: self.n_prior_layers + 1])):
-            bound = 1.0 / math.sqrt(fan_in)
-            self.register_buffer(f"prior_weight_{i}", th.empty(n_members, fan_in, fan_out).uniform_(-bound, bound))
-            self.register_buffer(f"prior_bias_{i}", th.empty(n_members, 1, fan_out).uniform_(-bound, bound))
+            weight, bias = self._initial_layer(fan_in, fan_out)
+            self.register_buffer(f"prior_weight_{i}", weight)
+            self.register_buffer(f"prior_bias_{i}", bias)
         self.max_log_var = nn.Parameter(th.full((self.obs_dim,), float(max_log_var)))
         self.min_log_var = nn.Parameter(th.full((self.obs_dim,), float(min_log_var)))
         # log of the members' mean squared training error per output (normalised units); -inf: no floor yet.
@@ -154,14 +152,8 @@ class EnsembleDynamics(DynamicsModel):
             ``(n_members, batch, input_dim)`` (one minibatch per member)
         :return: ``(means, log_variances)``, each ``(n_members, batch, obs_dim)``
         """
-        x = inputs.expand(self.n_members, *inputs.shape) if inputs.dim() == 2 else inputs
         layers = self._frozen_layers or list(zip(self.weights, self.biases))
-        n_layers = len(layers)
-        for i, (weight, bias) in enumerate(layers):
-            x = th.baddbmm(bias, x, weight)
-            if i < n_layers - 1:
-                x = self.activation(x)
-        mean, raw_log_var = x.split(self.obs_dim, dim=-1)
+        mean, raw_log_var = self._members_mlp(inputs, layers).split(self.obs_dim, dim=-1)
         if self.n_prior_layers:
             mean = mean + self.prior_scale * self.prior_mean(inputs)
         # Soft clamp between the learned bounds (PETS, appendix A.1): smooth, so gradients never vanish. The result
@@ -179,10 +171,25 @@ class EnsembleDynamics(DynamicsModel):
         """
         if not self.n_prior_layers:
             raise RuntimeError("this ensemble has no prior functions (prior_scale=0)")
+        layers = [(getattr(self, f"prior_weight_{i}"), getattr(self, f"prior_bias_{i}")) for i in range(self.n_prior_layers)]
+        return self._members_mlp(inputs, layers)
+
+    def _initial_layer(self, fan_in: int, fan_out: int) -> tuple[th.Tensor, th.Tensor]:
+        """
+        ``(weight (n_members, fan_in, fan_out), bias (n_members, 1, fan_out))`` with nn.Linear's default
+        initialisation, drawn independently per member: the diversity between members at initialisation is what
+        makes them disagree away from the data.
+        """
+        bound = 1.0 / math.sqrt(fan_in)
+        weight = th.empty(self.n_members, fan_in, fan_out).uniform_(-bound, bound)
+        return weight, th.empty(self.n_members, 1, fan_out).uniform_(-bound, bound)
+
+    def _members_mlp(self, inputs: th.Tensor, layers: list[tuple[th.Tensor, th.Tensor]]) -> th.Tensor:
+        """Every member's MLP of ``(weight, bias)`` layers (``activation`` between them), in one batched pass."""
         x = inputs.expand(self.n_members, *inputs.shape) if inputs.dim() == 2 else inputs
-        for i in range(self.n_prior_layers):
-            x = th.baddbmm(getattr(self, f"prior_bias_{i}"), x, getattr(self, f"prior_weight_{i}"))
-            if i < self.n_prior_layers - 1:
+        for i, (weight, bias) in enumerate(layers):
+            x = th.baddbmm(bias, x, weight)
+            if i < len(layers) - 1:
                 x = self.activation(x)
         return x
 
