@@ -224,7 +224,7 @@ def test_support_radius_is_the_largest_one_step_change_in_the_data():
 
     model = plan_with(0.5)
     dataset = model.transition_dataset
-    visited, radius = model._imagined_support()
+    visited, radius = model._imagined_support(model.planning_dataset())
     step = (dataset.next_observations - dataset.observations).abs().max(0).values
     th.testing.assert_close(dataset.max_step, step)
     th.testing.assert_close(radius, 0.5 * step)
@@ -238,7 +238,7 @@ def test_support_radius_is_the_largest_one_step_change_in_the_data():
     # data and seed, some do not.
     assert farthest_from_the_visited_states(model) <= 1.0 + 1e-5
     unconstrained = plan_with(None)
-    assert unconstrained._imagined_support() is None
+    assert unconstrained._imagined_support(unconstrained.planning_dataset()) is None
     assert farthest_from_the_visited_states(unconstrained) > 1.5
     for bad in (0.0, -1.0, float("inf")):
         with pytest.raises(ValueError, match="imagined_support_radius"):
@@ -551,7 +551,7 @@ def test_imagination_bounds_are_in_the_agents_units_under_vec_normalize():
     model = BAEPPO("MlpPolicy", env, dynamics="ensemble", dynamics_kwargs={"n_members": 2}, seed=0,
                    imagined_obs_margin=0.5, **{**TINY, "learning_starts": 30})  # fmt: skip
     model.learn(40)
-    dataset = model.transition_dataset
+    dataset = model.planning_dataset()
     low, high = model.imagined_obs_bounds()
     # The agent saw normalised states outside the raw box [-1, 1] of cos and sin: the bounds must not cut them.
     assert float(dataset.obs_high[:2].max()) > 1.0 or float(dataset.obs_low[:2].min()) < -1.0
@@ -772,3 +772,124 @@ def test_spread_imagined_starts_come_from_spread_states(monkeypatch):
             assert bool((states == row).all(-1).any())
     with pytest.warns(UserWarning, match="no effect"):
         BAEPPO("MlpPolicy", "Pendulum-v1", imagined_start_sampling="spread")
+
+
+class RecordRawObservations(gym.Wrapper):
+    """Keeps every observation the env returns, before any VecNormalize sees it."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.seen: list[np.ndarray] = []
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self.seen.append(np.array(obs, dtype=np.float32))
+        return obs, info
+
+    def step(self, action):
+        obs, *rest = self.env.step(action)
+        self.seen.append(np.array(obs, dtype=np.float32))
+        return (obs, *rest)
+
+
+def test_under_vec_normalize_the_dataset_keeps_raw_states_and_planning_sees_todays_units():
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    env = VecNormalize(make_vec_env("Pendulum-v1", n_envs=1, seed=0, wrapper_class=RecordRawObservations), norm_reward=False)
+    model = BAEPPO("MlpPolicy", env, dynamics="ensemble", dynamics_kwargs={"n_members": 2}, seed=0,
+                   **{**TINY, "learning_starts": 20})  # fmt: skip
+    model.learn(30)
+    raw = np.stack(env.venv.envs[0].seen)  # the reset, then one per step (Pendulum does not end within 30)
+    dataset = model.transition_dataset
+    # Stored in the env's units: row t is (s_t, s_t+1) as the env returned them, whatever the statistics were then.
+    np.testing.assert_allclose(dataset.observations.numpy(), raw[:-1], rtol=1e-6)
+    np.testing.assert_allclose(dataset.next_observations.numpy(), raw[1:], rtol=1e-6)
+    # Planning reads them normalised with the current statistics, every row alike.
+    planning = model.planning_dataset()
+    np.testing.assert_allclose(planning.observations.numpy(), env.normalize_obs(raw[:-1]), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(planning.next_observations.numpy(), env.normalize_obs(raw[1:]), rtol=1e-5, atol=1e-6)
+    np.testing.assert_array_equal(planning.actions.numpy(), dataset.actions.numpy())
+    assert model.planning_dataset() is not dataset
+    plain = BAEPPO("MlpPolicy", "Pendulum-v1", dynamics="ensemble", dynamics_kwargs={"n_members": 2}, **TINY)
+    assert plain.planning_dataset() is plain.transition_dataset
+
+
+def test_transition_dataset_with_states_mapped_maps_states_only():
+    dataset = BAEPPO("MlpPolicy", "Pendulum-v1", dynamics="ensemble", **TINY).transition_dataset
+    dataset.add(np.ones((3, 3)), np.full((3, 1), 0.5), 2 * np.ones((3, 3)), rewards=np.arange(3.0))
+    mapped = dataset.with_states_mapped(lambda states: 10 * states)
+    th.testing.assert_close(mapped.observations, 10 * dataset.observations)
+    th.testing.assert_close(mapped.next_observations, 10 * dataset.next_observations)
+    th.testing.assert_close(mapped.actions, dataset.actions)
+    th.testing.assert_close(mapped.rewards, dataset.rewards)
+    th.testing.assert_close(mapped.obs_high, th.full((3,), 20.0))
+    th.testing.assert_close(mapped.max_step, th.full((3,), 10.0))
+
+
+@pytest.mark.parametrize("env_id", ["CartPole-v1", "Pendulum-v1"])
+def test_a_policy_with_separate_actor_and_critic_extractors_plans(env_id):
+    model = BAEPPO("MlpPolicy", env_id, policy_kwargs={"share_features_extractor": False}, seed=0,
+                   dynamics="ensemble", dynamics_kwargs={"n_members": 2}, **TINY)  # fmt: skip
+    model.learn(8)
+    assert model.n_planning_updates > 0
+
+
+def test_the_callers_policy_kwargs_are_left_alone():
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    policy_kwargs = {"net_arch": [16, 16]}
+    BAEPPO("MlpPolicy", VecNormalize(make_vec_env("MountainCar-v0")), policy_kwargs=policy_kwargs, **TINY)
+    assert policy_kwargs == {"net_arch": [16, 16]}
+    # So a second agent built from the same dict on a raw env still scales its inputs.
+    model = BAEPPO("MlpPolicy", "MountainCar-v0", policy_kwargs=policy_kwargs, **TINY)
+    assert model.policy.features_extractor.scales
+
+
+class StopAt(BaseCallback):
+    """Counts the transitions the model holds at each step, and stops the run at step ``at``."""
+
+    def __init__(self, at: int) -> None:
+        super().__init__()
+        self.at, self.held = at, []
+
+    def _on_step(self) -> bool:
+        self.held.append(len(self.model.transition_dataset))
+        return self.num_timesteps < self.at
+
+
+def test_a_callback_sees_the_steps_transition_and_a_stopped_run_goes_on_from_the_right_state():
+    model = BAEPPO("MlpPolicy", "sb3_bae/Unichain-v0", dynamics="ensemble", dynamics_kwargs={"n_members": 2},
+                   seed=0, **TINY)  # fmt: skip
+    callback = StopAt(5)
+    model.learn(10, callback=callback)
+    assert callback.held == [1, 2, 3, 4, 5]
+    model.learn(5, reset_num_timesteps=False)
+    dataset = model.transition_dataset
+    assert len(dataset) == 10
+    # Consecutive rows chain: each next state is the next row's state (Unichain-v0 does not end in 10 steps).
+    th.testing.assert_close(dataset.next_observations[:-1], dataset.observations[1:])
+
+
+def test_a_dynamics_model_built_for_other_spaces_is_refused_when_the_agent_is_built():
+    from sb3_bae.dynamics import make_dynamics
+
+    cartpole = gym.make("CartPole-v1")
+    dynamics = make_dynamics("ensemble", cartpole.observation_space, cartpole.action_space, n_members=2)
+    with pytest.raises(ValueError, match="dynamics was built for 4-d observations"):
+        BAEPPO("MlpPolicy", "Pendulum-v1", dynamics=dynamics, **TINY)
+    BAEPPO("MlpPolicy", "CartPole-v1", dynamics=dynamics, **TINY)  # the spaces it was built for
+
+
+@pytest.mark.parametrize("name", ["real_update", "deterministic_real_actions"])
+def test_flags_must_be_booleans(name):
+    with pytest.raises(ValueError, match=name):
+        BAEPPO("MlpPolicy", "CartPole-v1", **{name: "yes"}, **TINY)
+
+
+def test_discrete_actions_must_start_at_zero():
+    from sb3_bae.dynamics.data import check_spaces
+
+    with pytest.raises(ValueError, match="start at 0"):
+        check_spaces(spaces.Box(-1, 1, (2,)), spaces.Discrete(3, start=1))
+    with pytest.raises(ValueError, match="Image or matrix"):
+        check_spaces(spaces.Box(0, 255, (8, 8, 3)), spaces.Discrete(3))

@@ -88,7 +88,7 @@ def test_the_grid_gain_is_the_models_information_gain_at_the_grid_points(tmp_pat
     for action in range(3):
         assert np.allclose(last.information_gain[action], _expected_gain(model, points, action), rtol=1e-5, atol=1e-7)
     assert last.imagined is not None and last.imagined.shape == (3, 2, 2) and last.imagined_starts.shape == (3, 2)
-    assert len(last.visited) == 11 and last.action_names == ["0", "1", "2"]
+    assert len(last.visited) == 12 and last.action_names == ["0", "1", "2"]
     # A chosen range, fixed state and action subset
     state = np.array([-0.5, 0.0], dtype=np.float32)
     chosen = belief_map(model, state, dims=(1, 0), ranges=[(-0.01, 0.01), (-0.6, -0.4)], resolution=3, actions=[2])

@@ -328,8 +328,9 @@ def test_eval_and_checkpoint_callbacks(tmp_path):
     saved = sorted(path.name for path in (tmp_path / "checkpoints").iterdir())
     assert saved == ["bae_12_steps.zip", "bae_6_steps.zip"]
     halfway = BAEPPO.load(tmp_path / "checkpoints" / "bae_6_steps.zip")
-    # Callbacks run before a step's transition is stored, as in SB3's collect_rollouts (on- and off-policy)
-    assert halfway.num_timesteps == 6 and len(halfway.transition_dataset) == 5
+    # A step's transition is stored before callbacks see it (unlike SB3's collect_rollouts, whose replay
+    # buffer a checkpoint then misses the last transition of): a checkpoint holds every real transition
+    assert halfway.num_timesteps == 6 and len(halfway.transition_dataset) == 6
 
 
 # -- the reactive wrappers under PPO, A2C and SAC -----------------------------------------------------------

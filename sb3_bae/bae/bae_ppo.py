@@ -15,7 +15,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import obs_as_tensor, update_learning_rate
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 from torch.nn import functional as F
 
 from sb3_bae.bae.imagination import ImaginationStats, ImaginedRewardFn, TerminationFn, imagine, spread_states
@@ -250,6 +250,9 @@ class BAEPPO(PPO):
                 "trajectory starts from the current state",
                 stacklevel=2,
             )
+        for name, flag in (("real_update", real_update), ("deterministic_real_actions", deterministic_real_actions)):
+            if not isinstance(flag, (bool, np.bool_)):
+                raise ValueError(f"{name} must be True or False, got {flag!r}")
         if imagined_out_of_bounds not in ("clip", "stay"):
             raise ValueError(f"imagined_out_of_bounds must be 'clip' or 'stay', got {imagined_out_of_bounds!r}")
         if imagined_sampling not in ("predictive", "epistemic"):
@@ -287,10 +290,14 @@ class BAEPPO(PPO):
         self.timings = {"fit": 0.0, "imagine": 0.0, "update": 0.0}
         # Planning updates (one per epoch on an imagined batch), counted apart from SB3's ``_n_updates``.
         self.n_planning_updates = 0
+        # Under VecNormalize: the env's own observation of the current state (``_last_obs`` is normalised).
+        self._last_original_obs: np.ndarray | None = None
         if _init_setup_model:
             self._setup_model()
 
     def _setup_model(self) -> None:
+        # A copy: the defaults below must not reach the caller's dict (reused for another run, they would leak).
+        self.policy_kwargs = dict(self.policy_kwargs)
         optimizer_class = self.policy_kwargs.get("optimizer_class", th.optim.Adam)
         if optimizer_class is th.optim.Adam and "optimizer_kwargs" not in self.policy_kwargs:
             # Planning takes ~20 policy steps per real step on small networks: the fused Adam is most of the saving.
@@ -298,9 +305,7 @@ class BAEPPO(PPO):
         # Our MlpPolicy defaults to BoxScalingExtractor; any other policy class keeps its own default
         default_extractor = BoxScalingExtractor if issubclass(self.policy_class, MlpPolicy) else None
         extractor = self.policy_kwargs.get("features_extractor_class", default_extractor)
-        vec_normalize = self.get_vec_normalize_env()
-        normalized = vec_normalize is not None and vec_normalize.norm_obs
-        if normalized and extractor is not None and issubclass(extractor, BoxScalingExtractor):
+        if self._observation_normalizer() is not None and extractor is not None and issubclass(extractor, BoxScalingExtractor):
             # VecNormalize has normalised the observations already; its observation_space keeps the raw bounds
             self.policy_kwargs["features_extractor_kwargs"] = {
                 "scale": False,
@@ -309,6 +314,12 @@ class BAEPPO(PPO):
         super()._setup_model()
         if isinstance(self.dynamics_name_or_model, DynamicsModel):
             self.dynamics = self.dynamics_name_or_model
+            if (self.dynamics.obs_dim, self.dynamics.action_space) != (self.observation_space.shape[0], self.action_space):  # type: ignore[index]
+                raise ValueError(
+                    f"dynamics was built for {self.dynamics.obs_dim}-d observations and actions in "
+                    f"{self.dynamics.action_space}; this env has observations {self.observation_space} and actions "
+                    f"{self.action_space}."
+                )
         else:
             self.dynamics = make_dynamics(
                 self.dynamics_name_or_model, self.observation_space, self.action_space, **self.dynamics_kwargs
@@ -350,10 +361,29 @@ class BAEPPO(PPO):
             )
         return self._imagined_buffers[horizon]
 
+    def _observation_normalizer(self) -> VecNormalize | None:
+        """The env's ``VecNormalize`` if it normalises observations (the agent then sees other units than the env's)."""
+        vec_normalize = self.get_vec_normalize_env()
+        return vec_normalize if vec_normalize is not None and vec_normalize.norm_obs else None
+
+    def planning_dataset(self) -> TransitionDataset:
+        """
+        The real transitions in the units the agent sees, which the model is fitted on and imagines in:
+        ``transition_dataset`` itself, or, under ``VecNormalize`` (whose statistics move, so the dataset keeps
+        the env's own observations, as SB3's replay buffers do), a copy normalised with today's statistics.
+        """
+        assert self.transition_dataset is not None
+        vec_normalize = self._observation_normalizer()
+        if vec_normalize is None:
+            return self.transition_dataset
+        return self.transition_dataset.with_states_mapped(
+            lambda states: th.as_tensor(vec_normalize.normalize_obs(states.numpy()), dtype=states.dtype)
+        )
+
     def _observation_bounds(self) -> tuple[th.Tensor, th.Tensor]:
         """The observation space's bounds in the units the agent sees."""
-        vec_normalize = self.get_vec_normalize_env()
-        if vec_normalize is not None and vec_normalize.norm_obs:
+        vec_normalize = self._observation_normalizer()
+        if vec_normalize is not None:
             # VecNormalize leaves ``observation_space`` in raw units while the agent sees (obs - mean) / std
             # clipped to ``clip_obs``; the statistics move, so only the clip bounds what it can ever see.
             bound = th.full(self.observation_space.shape, float(vec_normalize.clip_obs))  # type: ignore[arg-type]
@@ -361,28 +391,28 @@ class BAEPPO(PPO):
         space = self.observation_space
         return th.as_tensor(space.low, dtype=th.float32), th.as_tensor(space.high, dtype=th.float32)  # type: ignore[attr-defined]
 
-    def imagined_obs_bounds(self) -> tuple[th.Tensor, th.Tensor]:
+    def imagined_obs_bounds(self, data: TransitionDataset | None = None) -> tuple[th.Tensor, th.Tensor]:
         """
         The box imagined states are clipped to: the range of the real states seen so far (in the agent's
         units), widened by ``imagined_obs_margin`` of it on each side, within the observation space's bounds.
 
+        :param data: ``planning_dataset()``, if the caller has it already
         :return: ``(low, high)``, each ``(obs_dim,)``
         """
-        assert self.transition_dataset is not None
-        seen_low, seen_high = self.transition_dataset.obs_low, self.transition_dataset.obs_high
+        data = self.planning_dataset() if data is None else data
+        seen_low, seen_high = data.obs_low, data.obs_high
         margin = self.imagined_obs_margin * (seen_high - seen_low).clamp_min(1e-3)
         space_low, space_high = self._observation_bounds()
         low = th.maximum(seen_low - margin, space_low)
         high = th.minimum(seen_high + margin, space_high)
         return low.to(self.device), high.to(self.device)
 
-    def _fit_models(self) -> None:
-        assert self.transition_dataset is not None
-        loss = self.dynamics.fit(self.transition_dataset, self.model_train_steps)
+    def _fit_models(self, data: TransitionDataset) -> None:
+        loss = self.dynamics.fit(data, self.model_train_steps)
         self.logger.record_mean("bae/model_loss", loss)
         if self.reward_model is not None:
-            inputs, _ = self.dynamics.normalized_data(self.transition_dataset)
-            rewards = self.transition_dataset.rewards.to(self.device, th.float32)
+            inputs, _ = self.dynamics.normalized_data(data)
+            rewards = data.rewards.to(self.device, th.float32)
             self.logger.record_mean("bae/reward_model_loss", self.reward_model.fit(inputs, rewards, self.model_train_steps))
 
     def _imagined_reward_fn(self) -> ImaginedRewardFn | None:
@@ -392,7 +422,7 @@ class BAEPPO(PPO):
         coef = self.extrinsic_coef
         return lambda obs, action, next_obs: coef * reward_fn(obs, action, next_obs)  # type: ignore[operator]
 
-    def _imagined_start_states(self) -> th.Tensor:
+    def _imagined_start_states(self, data: TransitionDataset) -> th.Tensor:
         """
         ``(n_envs * n_imagined, obs_dim)``: each env's ``n_imagined`` rows start from its current state, the last
         ``round(imagined_start_fraction * n_imagined)`` of them from real states drawn from the dataset instead
@@ -402,8 +432,7 @@ class BAEPPO(PPO):
         n_from_data = round(self.imagined_start_fraction * self.n_imagined)
         if n_from_data == 0:
             return start_obs
-        assert self.transition_dataset is not None
-        visited = self.transition_dataset.observations
+        visited = data.observations
         n_drawn = self.n_envs * n_from_data
         if self.imagined_start_sampling == "spread":
             drawn = spread_states(visited, n_drawn).to(self.device, th.float32)
@@ -413,19 +442,17 @@ class BAEPPO(PPO):
         per_env[:, self.n_imagined - n_from_data :] = drawn.view(self.n_envs, n_from_data, -1)
         return start_obs
 
-    def _imagined_support(self) -> tuple[th.Tensor, th.Tensor] | None:
+    def _imagined_support(self, data: TransitionDataset) -> tuple[th.Tensor, th.Tensor] | None:
         """The visited states and the radius around them that imagined states must stay within, if any."""
         if self.imagined_support_radius is None:
             return None
-        assert self.transition_dataset is not None
-        radius = self.imagined_support_radius * self.transition_dataset.max_step
-        return self.transition_dataset.visited_states(), radius
+        return data.visited_states(), self.imagined_support_radius * data.max_step
 
-    def _imagine(self) -> tuple[RolloutBuffer, ImaginationStats]:
+    def _imagine(self, data: TransitionDataset) -> tuple[RolloutBuffer, ImaginationStats]:
         horizon = self.current_horizon()
         buffer = self._imagined_buffer(horizon)
-        start_obs = self._imagined_start_states()
-        low, high = self.imagined_obs_bounds()
+        start_obs = self._imagined_start_states(data)
+        low, high = self.imagined_obs_bounds(data)
         stats = imagine(
             self.policy,
             self.dynamics,
@@ -441,7 +468,7 @@ class BAEPPO(PPO):
             aleatoric=self.imagined_sampling == "predictive",
             out_of_bounds=self.imagined_out_of_bounds,
             stop_gain=self.imagined_stop_gain,
-            support=self._imagined_support(),
+            support=self._imagined_support(data),
         )
         self._last_imagined_buffer = buffer
         return buffer, stats
@@ -535,9 +562,10 @@ class BAEPPO(PPO):
         information gain, and update the policy with PPO on that imagined batch.
         """
         start = time.perf_counter()
-        self._fit_models()
+        data = self.planning_dataset()
+        self._fit_models(data)
         fitted = time.perf_counter()
-        buffer, stats = self._imagine()
+        buffer, stats = self._imagine(data)
         imagined = time.perf_counter()
         self._planning_update(buffer)
         updated = time.perf_counter()
@@ -609,16 +637,19 @@ class BAEPPO(PPO):
             self.num_timesteps += env.num_envs
             self._check_observations(new_obs, dones, infos)
 
-            callback.update_locals(locals())
-            if not callback.on_step():
-                return False
-            self._update_info_buffer(infos, dones)
-            n_steps += 1
+            # Stored before the callback sees the step: a checkpoint then holds every real transition, and a
+            # run stopped by a callback goes on from the right state when learn is called again.
             self._store_transitions(env_actions, new_obs, rewards, dones, infos)
             if self.real_update:
                 self._add_to_rollout(rollout_buffer, actions_t.cpu().numpy(), rewards, dones, infos, values, log_probs)
             self._last_obs = new_obs  # type: ignore[assignment]
             self._last_episode_starts = dones
+
+            callback.update_locals(locals())
+            if not callback.on_step():
+                return False
+            self._update_info_buffer(infos, dones)
+            n_steps += 1
 
         if self.real_update and rollout_buffer.full:
             with th.no_grad():
@@ -642,14 +673,23 @@ class BAEPPO(PPO):
     def _store_transitions(
         self, env_actions: np.ndarray, new_obs: np.ndarray, rewards: np.ndarray, dones: np.ndarray, infos: list[dict]
     ) -> None:
-        """Add the real transitions to the dynamics dataset (the true next state, also at episode ends)."""
+        """
+        Add the real transitions to the dynamics dataset (the true next state, also at episode ends), in the
+        env's own units under ``VecNormalize`` (see ``planning_dataset``).
+        """
         assert self.transition_dataset is not None
-        next_obs = np.array(new_obs, copy=True)
+        vec_normalize = self._observation_normalizer()
+        obs, next_obs = self._last_obs, np.array(new_obs, copy=True)
+        if vec_normalize is not None:
+            obs, next_obs = self._last_original_obs, vec_normalize.get_original_obs().copy()
+            self._last_original_obs = next_obs.copy()
         for idx, done in enumerate(dones):
-            if done and infos[idx].get(TERMINAL_OBSERVATION) is not None:
-                next_obs[idx] = infos[idx][TERMINAL_OBSERVATION]
+            terminal = infos[idx].get(TERMINAL_OBSERVATION) if done else None
+            if terminal is not None:
+                # VecNormalize normalises the terminal observation in the info, as SB3's replay buffers undo it.
+                next_obs[idx] = terminal if vec_normalize is None else vec_normalize.unnormalize_obs(terminal)
         extrinsic = np.array([info.get(EXTRINSIC_REWARD, reward) for info, reward in zip(infos, rewards)], dtype=np.float64)
-        self.transition_dataset.add(self._last_obs, env_actions, next_obs, rewards=extrinsic)  # type: ignore[arg-type]
+        self.transition_dataset.add(obs, env_actions, next_obs, rewards=extrinsic)  # type: ignore[arg-type]
 
     def _add_to_rollout(
         self,
@@ -672,6 +712,25 @@ class BAEPPO(PPO):
         if isinstance(self.action_space, spaces.Discrete):
             actions = actions.reshape(-1, 1)
         rollout_buffer.add(self._last_obs, actions, rewards, self._last_episode_starts, values, log_probs)  # type: ignore[arg-type]
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, BaseCallback]:
+        total_timesteps, callback = super()._setup_learn(
+            total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
+        )
+        vec_normalize = self._observation_normalizer()
+        if vec_normalize is not None:
+            original = vec_normalize.get_original_obs()
+            self._last_original_obs = (
+                vec_normalize.unnormalize_obs(self._last_obs) if original is None else original.copy()  # type: ignore[arg-type]
+            )
+        return total_timesteps, callback
 
     def train(self) -> None:
         """PPO's own update on the real rollout (extrinsic rewards, ``train/*`` logs), when ``real_update`` is set."""

@@ -137,7 +137,8 @@ def sample_actions(policy: ActorCriticPolicy, obs: th.Tensor) -> th.Tensor:
     """
     if not _has_lean_path(policy):
         return policy.get_distribution(obs).get_actions()
-    features = policy.extract_features(obs, policy.pi_features_extractor)
+    # BaseModel's extract_features runs the actor's extractor alone, shared with the critic or not.
+    features = super(ActorCriticPolicy, policy).extract_features(obs, policy.pi_features_extractor)
     output = policy.action_net(policy.mlp_extractor.forward_actor(features))
     if isinstance(policy.action_dist, CategoricalDistribution):
         # Gumbel-max: a categorical draw from the logits in a few element-wise operations.

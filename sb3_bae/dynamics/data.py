@@ -1,12 +1,15 @@
 """Transition storage and the building blocks of the encoding every dynamics model shares.
 
-The dataset stores raw transitions ``(s, a, s')`` in the agent's units. The dynamics model owns the encoding:
+The dataset stores raw transitions ``(s, a, s')`` (BAEPPO fits and imagines in the agent's units: under
+``VecNormalize`` it keeps the env's own observations and maps a copy, ``BAEPPO.planning_dataset``). The dynamics
+model owns the encoding:
 it turns them into normalised inputs ``[s, enc(a)]`` and normalised targets ``s' - s`` (``ActionEncoder``:
 one-hot for Discrete actions, left unnormalised; Box actions clipped to bounds; ``Normalizer``: the affine
 statistics of the data it was last fitted on).
 """
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import torch as th
@@ -25,12 +28,19 @@ def check_spaces(observation_space: spaces.Space, action_space: spaces.Space) ->
     :param action_space: ``Discrete`` or ``Box``
     """
     if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
-        raise ValueError(
-            f"Dynamics models need a flat Box observation space, got {observation_space}. "
-            "Flatten Dict observations first (gymnasium.wrappers.FlattenObservation)."
-        )
+        if isinstance(observation_space, spaces.Box) and len(observation_space.shape) > 1:
+            hint = (
+                "Image or matrix observations are not supported; flatten them "
+                "(gymnasium.wrappers.FlattenObservation) if their entries are state variables."
+            )
+        else:
+            hint = "Flatten Dict or Tuple observations first (gymnasium.wrappers.FlattenObservation)."
+        raise ValueError(f"Dynamics models need a flat Box observation space, got {observation_space}. {hint}")
     if not isinstance(action_space, (spaces.Discrete, spaces.Box)):
         raise ValueError(f"Dynamics models support Discrete and Box action spaces, got {action_space}.")
+    if isinstance(action_space, spaces.Discrete) and action_space.start != 0:
+        # SB3's categorical policies draw 0 .. n-1, so actions would not match the env's.
+        raise ValueError(f"Discrete action spaces must start at 0, got {action_space} (start={action_space.start}).")
     if isinstance(action_space, spaces.Box) and len(action_space.shape) != 1:
         raise ValueError(f"Box action spaces must be flat, got shape {action_space.shape}.")
 
@@ -251,6 +261,18 @@ class TransitionDataset:
         self.obs_low = th.minimum(self.obs_low, both.min(0).values)
         self.obs_high = th.maximum(self.obs_high, both.max(0).values)
         self.max_step = th.maximum(self.max_step, (next_obs - obs).abs().max(0).values)
+
+    def with_states_mapped(self, function: Callable[[th.Tensor], th.Tensor]) -> "TransitionDataset":
+        """
+        A new dataset with the same transitions, their states and next states mapped by ``function`` (e.g. into
+        the units a policy sees) and the summaries computed from the mapped states.
+
+        :param function: maps ``(n, obs_dim)`` states to ``(n, obs_dim)``, row by row
+        """
+        mapped = TransitionDataset(self.observation_space, self.action_space, capacity=len(self), dtype=self.dtype)
+        if len(self):
+            mapped.add(function(self.observations), self.actions, function(self.next_observations), rewards=self.rewards)
+        return mapped
 
     def visited_states(self) -> th.Tensor:
         """Every distinct state seen, starts and next states, ``(m, obs_dim)`` with ``m <= 2 n`` (a new tensor)."""

@@ -324,7 +324,7 @@ def belief_map(
         state=state,
         action_names=names,
         information_gain=np.empty(0),
-        visited=model.transition_dataset.observations.cpu().numpy().copy(),  # type: ignore[union-attr]
+        visited=model.planning_dataset().observations.cpu().numpy().copy(),
     )
     points = belief.grid_points()
     obs = th.as_tensor(points.reshape(-1, obs_dim), device=model.device)

@@ -111,7 +111,7 @@ def check_venv(wrapper_name: str, venv: Any) -> None:
     if not isinstance(venv, VecEnv):
         raise ValueError(
             f"{wrapper_name} wraps a VecEnv, got venv={type(venv).__name__}; use DummyVecEnv([lambda: Monitor(env)]) "
-            "or, for a single gymnasium env, the gymnasium wrappers of sb3_bae.wrappers.gym."
+            "or, for a single gymnasium env, the gymnasium wrappers of sb3_bae.wrappers.gym_wrappers."
         )
 
 
