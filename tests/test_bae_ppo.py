@@ -443,6 +443,13 @@ def test_unsupported_observation_space():
 
     with pytest.raises(ValueError, match="flat Box observation"):
         BAEPPO("MlpPolicy", DictObsEnv())
+    # The same message for an env id: the spaces are checked before SB3's own check (MultiInputPolicy advice).
+    gym.register("DictObsForTest-v0", entry_point=lambda: DictObsEnv())
+    try:
+        with pytest.raises(ValueError, match="Flatten Dict"):
+            BAEPPO("MlpPolicy", "DictObsForTest-v0")
+    finally:
+        gym.registry.pop("DictObsForTest-v0")
 
 
 def test_warns_when_warm_up_covers_the_run():

@@ -296,3 +296,9 @@ def test_ray_backend_with_a_stand_in(tmp_path, monkeypatch):
     assert calls["init"] == 1 and calls["resources"] == [{"num_cpus": 1}]
     assert [run.seed for run in results] == [0, 1]
     assert results[0].coverage == run_single("random", ENV, 0, 4, stop_at_goal=True).coverage
+
+
+def test_an_env_without_a_coverage_tracker_is_refused_before_any_run(tmp_path):
+    with pytest.raises(ValueError, match="No coverage tracker for CartPoleEnv"):
+        run_suite(["random"], ["CartPole-v1"], [0], tmp_path, total_timesteps=5, progress=False, tensorboard_log=None)
+    assert not (tmp_path / "runs.jsonl").exists() or (tmp_path / "runs.jsonl").read_text() == ""

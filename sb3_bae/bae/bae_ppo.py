@@ -10,6 +10,7 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3 import PPO
+from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
@@ -190,7 +191,9 @@ class BAEPPO(PPO):
         imagined_support_radius: float | None = None,
         _init_setup_model: bool = True,
     ) -> None:
-        if env is not None and not isinstance(env, str):
+        if isinstance(env, str):
+            env = maybe_make_env(env, verbose)  # as SB3 would, so that the spaces can be checked first
+        if env is not None:
             # Before SB3's own check, whose advice (MultiInputPolicy) does not apply to BAEPPO.
             check_spaces(env.observation_space, env.action_space)
         super().__init__(

@@ -55,6 +55,7 @@ from sb3_bae.experiments.methods import METHODS, get_method
 from sb3_bae.experiments.results import RunResult, load_results, run_id, run_key
 from sb3_bae.experiments.runner import default_timesteps, run_single
 from sb3_bae.experiments.tensorboard import METRICS, RUN_TAGS, read_run, run_dir, write_dashboards, write_run
+from sb3_bae.metrics import make_coverage_tracker
 
 __all__ = [
     "BACKENDS",
@@ -455,6 +456,9 @@ def run_suite(
         print(f"Rewrote the files of {restored} finished run(s) from {runs_file}", file=sys.stderr)
 
     todo = [job for job in jobs if job.key not in done]
+    for env_id in dict.fromkeys(job.env_id for job in todo):
+        # Every run measures its env's coverage: an env without a tracker is refused before any run starts.
+        make_coverage_tracker(env_id, env_kwargs)
     if len(todo) < len(jobs):
         print(f"Resuming: {len(jobs) - len(todo)} of {len(jobs)} runs already in {runs_file}", file=sys.stderr)
     results = _ray_results(todo, ray_address) if backend == "ray" and todo else _local_results(todo, n_jobs)
