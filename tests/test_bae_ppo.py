@@ -900,3 +900,13 @@ def test_discrete_actions_must_start_at_zero():
         check_spaces(spaces.Box(-1, 1, (2,)), spaces.Discrete(3, start=1))
     with pytest.raises(ValueError, match="Image or matrix"):
         check_spaces(spaces.Box(0, 255, (8, 8, 3)), spaces.Discrete(3))
+
+
+def test_sb3s_mini_batch_warning_only_when_its_update_runs():
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        BAEPPO("MlpPolicy", "CartPole-v1", **{**TINY, "n_steps": 10, "batch_size": 4})
+    with pytest.warns(UserWarning, match="mini-batch size"):
+        BAEPPO("MlpPolicy", "CartPole-v1", real_update=True, **{**TINY, "n_steps": 10, "batch_size": 4})
