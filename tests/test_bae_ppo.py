@@ -401,6 +401,12 @@ def test_learned_and_callable_extrinsic_rewards():
     )
     model.learn(6)
     assert seen and seen[0] == (2, 2)
+    # A reward (and a termination) computed with numpy is taken as well: +1 per imagined step, never ending.
+    model = BAEPPO("MlpPolicy", "sb3_bae/Unichain-v0", dynamics="ensemble", dynamics_kwargs={"n_members": 2}, seed=0,
+                   eig_coef=0.0, extrinsic_reward=lambda o, a, n: np.ones(len(o)),
+                   termination_fn=lambda o, a, n: np.zeros(len(o), dtype=bool), **TINY)  # fmt: skip
+    model.learn(6)
+    assert np.all(model.imagined_buffer.rewards == 1.0)
 
 
 def test_real_update_runs_ppo_on_real_rollouts():

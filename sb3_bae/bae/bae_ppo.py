@@ -89,6 +89,7 @@ class BAEPPO(PPO):
     :param eig_coef: weight of the expected information gain in the imagined reward
     :param extrinsic_reward: extrinsic part of the imagined reward: ``"none"``, ``"learned"`` (a reward model
         fitted on the real rewards) or a callable ``reward_fn(obs, action, next_obs) -> (batch,)`` on tensors
+        (returning a tensor or an array)
     :param extrinsic_coef: weight of the extrinsic part
     :param termination_fn: optional ``termination_fn(obs, action, next_obs) -> (batch,) bool`` for imagination
     :param planning_epochs: PPO epochs on each imagined batch

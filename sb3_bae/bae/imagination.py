@@ -220,13 +220,14 @@ def imagine(
                 model_finite[step] = th.isfinite(next_obs).all()
             reward = eig_coef * gain
             if reward_fn is not None:
-                reward = reward + reward_fn(obs, model_actions, next_obs).to(device, th.float32).reshape(-1)
+                extrinsic = reward_fn(obs, model_actions, next_obs)
+                reward = reward + th.as_tensor(extrinsic, dtype=th.float32, device=device).reshape(-1)
             actions_seen.append(actions)
             rewards[step] = reward
             information_gain[step] = gain
             if ending:
                 if termination_fn is not None:
-                    terminated = termination_fn(obs, model_actions, next_obs).to(device).reshape(-1).bool()
+                    terminated = th.as_tensor(termination_fn(obs, model_actions, next_obs), device=device).reshape(-1).bool()
                     if stop_gain is not None:
                         terminated = terminated | (gain > stop_gain)
                 else:
