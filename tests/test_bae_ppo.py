@@ -916,3 +916,36 @@ def test_sb3s_mini_batch_warning_only_when_its_update_runs():
         BAEPPO("MlpPolicy", "CartPole-v1", **{**TINY, "n_steps": 10, "batch_size": 4})
     with pytest.warns(UserWarning, match="mini-batch size"):
         BAEPPO("MlpPolicy", "CartPole-v1", real_update=True, **{**TINY, "n_steps": 10, "batch_size": 4})
+
+
+@pytest.mark.parametrize("separately", [False, True])
+def test_planning_clip_separately_clips_the_critic_and_the_rest_each(separately):
+    from sb3_bae.bae.bae_ppo import _critic_and_the_rest
+
+    model = BAEPPO("MlpPolicy", "sb3_bae/Unichain-v0", dynamics="ensemble", dynamics_kwargs={"n_members": 2}, seed=0,
+                   planning_clip_separately=separately, extrinsic_reward=lambda o, a, n: th.full((len(o),), 50.0),
+                   **{**TINY, "horizon": 20})  # fmt: skip
+    # Imagined returns of hundreds (50 per step) make the value loss's gradient far larger than the policy loss's.
+    critic, rest = _critic_and_the_rest(model.policy)
+    assert {id(p) for p in critic}.isdisjoint({id(p) for p in rest})
+    assert len(critic) + len(rest) == len(list(model.policy.parameters()))
+    assert {id(p) for p in model.policy.value_net.parameters()} <= {id(p) for p in critic}
+    norms = []
+    step = model.policy.optimizer.step
+
+    def recording_step(*args, **kwargs):
+        norms.append([float(th.linalg.vector_norm(th.cat([p.grad.flatten() for p in group]))) for group in (critic, rest)])
+        return step(*args, **kwargs)
+
+    model.policy.optimizer.step = recording_step
+    model.learn(10)
+    norms = np.array(norms)
+    assert len(norms) > 0 and np.all(np.linalg.norm(norms, axis=1) <= np.sqrt(2) * model.max_grad_norm + 1e-5)
+    if separately:
+        # Each part is clipped on its own: the actor's gradient keeps its size when the critic's is clipped.
+        assert np.all(norms <= model.max_grad_norm + 1e-5)
+        assert np.all(norms[:, 0] > 0.99 * model.max_grad_norm) and np.median(norms[:, 1]) > 1e-2
+    else:
+        # Clipped together, the critic's gradient takes nearly all of the norm and the rest is scaled down with it.
+        assert np.all(np.linalg.norm(norms, axis=1) <= model.max_grad_norm + 1e-5)
+        assert np.median(norms[:, 1]) < 1e-2

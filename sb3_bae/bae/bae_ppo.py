@@ -133,6 +133,11 @@ class BAEPPO(PPO):
         where it is: imagination reaches about one step past the visited states (1.0) and no further, so that
         compounded model errors cannot lead it to states no real one resembles (``support`` in
         ``sb3_bae.bae.imagination.imagine``); ``None``: no such constraint (the paper)
+    :param planning_clip_separately: in the planning update, clip the gradient norm of the critic's parameters
+        and that of the other parameters each to ``max_grad_norm``, instead of all of them together as SB3's PPO
+        does: the value loss on imagined returns of tens of nats has a gradient some thousand times the policy
+        loss's, so a joint clip scales the policy's gradient by what the value loss happens to be
+        (``docs/results/chain_screens/planning_stats.py``). False: SB3's joint clip
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     """
 
@@ -190,6 +195,7 @@ class BAEPPO(PPO):
         imagined_sampling: Literal["predictive", "epistemic"] = "predictive",
         imagined_stop_gain: float | None = None,
         imagined_support_radius: float | None = None,
+        planning_clip_separately: bool = False,
         _init_setup_model: bool = True,
     ) -> None:
         if isinstance(env, str):
@@ -258,7 +264,12 @@ class BAEPPO(PPO):
                 "trajectory starts from the current state",
                 stacklevel=2,
             )
-        for name, flag in (("real_update", real_update), ("deterministic_real_actions", deterministic_real_actions)):
+        flags = {
+            "real_update": real_update,
+            "deterministic_real_actions": deterministic_real_actions,
+            "planning_clip_separately": planning_clip_separately,
+        }
+        for name, flag in flags.items():
             if not isinstance(flag, (bool, np.bool_)):
                 raise ValueError(f"{name} must be True or False, got {flag!r}")
         if imagined_out_of_bounds not in ("clip", "stay"):
@@ -293,6 +304,7 @@ class BAEPPO(PPO):
         self.imagined_sampling = imagined_sampling
         self.imagined_stop_gain = None if imagined_stop_gain is None else float(imagined_stop_gain)
         self.imagined_support_radius = None if imagined_support_radius is None else float(imagined_support_radius)
+        self.planning_clip_separately = bool(planning_clip_separately)
         self.transition_dataset: TransitionDataset | None = None
         # Cumulative wall-clock seconds of each planning phase, for experiments and logs.
         self.timings = {"fit": 0.0, "imagine": 0.0, "update": 0.0}
@@ -506,6 +518,7 @@ class BAEPPO(PPO):
             for array in (buffer.values, buffer.log_probs, buffer.advantages, buffer.returns)
         )
         batch_size = min(self.planning_batch_size or max(2, n // 4), n)
+        parameter_groups = _critic_and_the_rest(policy) if self.planning_clip_separately else [list(policy.parameters())]
         policy_losses, value_losses, clip_fractions, approx_kls, entropies = [], [], [], [], []
         for _ in range(self.planning_epochs):
             stop = False
@@ -543,7 +556,8 @@ class BAEPPO(PPO):
                     entropies.append(entropy_term.detach())
                 policy.optimizer.zero_grad()
                 loss.backward()
-                th.nn.utils.clip_grad_norm_(policy.parameters(), self.max_grad_norm)
+                for group in parameter_groups:
+                    th.nn.utils.clip_grad_norm_(group, self.max_grad_norm)
                 policy.optimizer.step()
             self.n_planning_updates += 1
             if stop:
@@ -787,6 +801,15 @@ class BAEPPO(PPO):
         if self.reward_model is not None:
             state_dicts += ["reward_model", "reward_model.optimizer"]
         return state_dicts, []
+
+
+def _critic_and_the_rest(policy: ActorCriticPolicy) -> list[list[th.Tensor]]:
+    """The critic's own parameters (value head and value network) and all the others, as two lists."""
+    critic = [*policy.value_net.parameters(), *policy.mlp_extractor.value_net.parameters()]
+    if not policy.share_features_extractor:
+        critic += list(policy.vf_features_extractor.parameters())
+    critic_ids = {id(parameter) for parameter in critic}
+    return [critic, [parameter for parameter in policy.parameters() if id(parameter) not in critic_ids]]
 
 
 def _is_whole(value: Any) -> bool:
