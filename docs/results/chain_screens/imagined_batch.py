@@ -6,32 +6,20 @@ trajectories (actions, states, rewards) and each trajectory's imagined return, a
 """
 
 import argparse
-import json
 
 import numpy as np
-import torch as th
-from stable_baselines3.common.env_util import make_vec_env
-
-import sb3_bae  # noqa: F401  (registers the envs)
-from sb3_bae.experiments.methods_bae import make_bae
+from planning_stats import add_run_arguments, trained_model
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--env", default="sb3_bae/Unichain100-v0")
-    parser.add_argument("--dynamics", default="ensemble")
-    parser.add_argument("--seed", type=int, default=6)
-    parser.add_argument("--steps", type=int, default=100)
+    add_run_arguments(parser, seed=6)
     parser.add_argument("--trajectories", type=int, default=5, help="trajectories printed")
     parser.add_argument("--first", type=int, default=12, help="imagined steps printed")
-    parser.add_argument("--method-kwargs", type=json.loads, default={})
     args = parser.parse_args()
-    th.set_num_threads(1)
     np.set_printoptions(precision=2, suppress=True, linewidth=200)
 
-    env = make_vec_env(args.env, n_envs=1, seed=args.seed)
-    model = make_bae(env, args.env, args.dynamics, args.seed, **args.method_kwargs)
-    model.learn(args.steps)
+    model = trained_model(args)
     buffer = model.imagined_buffer
     if buffer is None:
         parser.error(f"no plan ran in {args.steps} real steps: the warm-up is {model.learning_starts} steps")
