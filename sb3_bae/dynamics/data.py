@@ -1,11 +1,10 @@
 """Transition storage and the building blocks of the encoding every dynamics model shares.
 
 The dataset stores raw transitions ``(s, a, s')`` (BAEPPO fits and imagines in the agent's units: under
-``VecNormalize`` it keeps the env's own observations and maps a copy, ``BAEPPO.planning_dataset``). The dynamics
-model owns the encoding:
-it turns them into normalised inputs ``[s, enc(a)]`` and normalised targets ``s' - s`` (``ActionEncoder``:
-one-hot for Discrete actions, left unnormalised; Box actions clipped to bounds; ``Normalizer``: the affine
-statistics of the data it was last fitted on).
+``VecNormalize`` it keeps the env's own observations and maps a copy, ``BAEPPO.planning_dataset``). The
+dynamics model owns the encoding: it turns them into normalised inputs ``[s, enc(a)]`` and normalised targets
+``s' - s`` (``ActionEncoder``: one-hot for Discrete actions, left unnormalised; Box actions clipped to bounds;
+``Normalizer``: the affine statistics of the data it was last fitted on).
 """
 
 import math
