@@ -729,6 +729,15 @@ def test_imagined_starts_from_visited_states():
     assert not th.equal(starts[2], starts[0]) or not th.equal(starts[3], starts[0])
 
 
+def test_start_fraction_rounds_half_up():
+    counts = {}
+    for k in (1, 3, 5, 10):
+        model = BAEPPO("MlpPolicy", "sb3_bae/Unichain-v0", imagined_start_fraction=0.5, n_imagined=k)
+        counts[k] = model.n_imagined_from_data
+    assert counts == {1: 1, 3: 2, 5: 3, 10: 5}  # round() would give 0 of 1 and 2 of 5
+    assert BAEPPO("MlpPolicy", "sb3_bae/Unichain-v0", imagined_start_fraction=0.0).n_imagined_from_data == 0
+
+
 def test_imagined_start_fraction_is_checked():
     with pytest.raises(ValueError, match="imagined_start_fraction"):
         BAEPPO("MlpPolicy", "sb3_bae/Unichain-v0", imagined_start_fraction=1.5)

@@ -1,7 +1,10 @@
 """The package's modules import each other without a circle (module-level and function-level imports alike)."""
 
 import ast
+import importlib
 from pathlib import Path
+
+import pytest
 
 import sb3_bae
 
@@ -79,3 +82,15 @@ def test_leaf_modules_import_nothing_of_the_package():
     graph = _graph()
     assert graph["sb3_bae.experiments.results"] == set()
     assert graph["sb3_bae.experiments.settings"] == set()
+
+
+def test_model_classes_import_from_the_dynamics_package():
+    # The user guide names the models by class: each comes from its own module, on first use
+    from sb3_bae.dynamics import DYNAMICS_MODELS, EnsembleDynamics, SVGPDynamics
+    from sb3_bae.dynamics.ensemble import EnsembleDynamics as FromModule
+
+    assert EnsembleDynamics is FromModule and SVGPDynamics.__name__ == "SVGPDynamics"
+    for module_name, class_name in DYNAMICS_MODELS.values():
+        assert getattr(importlib.import_module("sb3_bae.dynamics"), class_name).__module__ == module_name
+    with pytest.raises(AttributeError, match="NoSuchDynamics"):
+        getattr(importlib.import_module("sb3_bae.dynamics"), "NoSuchDynamics")  # noqa: B009

@@ -49,6 +49,8 @@ def test_plan_jobs():
     assert job.key == experiment_results.run_key(job.method, job.env_id, job.seed, job.total_timesteps, {}, {}, True)
     with pytest.raises(ValueError, match="Unknown method"):
         plan_jobs(["dqn"], [ENV], [0])
+    with pytest.raises(ValueError, match=r"\['bea_\*'\] match none"):
+        plan_jobs(["random", "bae_svgp"], [ENV], [0], method_kwargs={"bae_*": {"horizon": 4}, "bea_*": {"horizon": 4}})
 
 
 def test_curves_round_trip(tmp_path):

@@ -1,3 +1,5 @@
+import warnings
+
 import numpy as np
 import pytest
 import torch as th
@@ -18,6 +20,17 @@ def test_bounded_dimensions_map_to_the_unit_box():
     expected = th.tensor([[-1.0, -1.0, 5.0], [1.0, 1.0, -3.0], [0.0, 0.0, 0.0]])
     assert extractor.features_dim == 3
     assert th.allclose(extractor(obs), expected, atol=1e-6)
+
+
+def test_huge_finite_bounds_warn():
+    big = float(np.finfo(np.float32).max)
+    space = spaces.Box(np.array([-1.0, -big, -1e6]), np.array([1.0, big, 1e6]), dtype=np.float32)
+    with pytest.warns(UserWarning, match=r"dimensions \[1, 2\] have finite bounds"):
+        BoxScalingExtractor(space)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        BoxScalingExtractor(space, scale=False)  # nothing is scaled: nothing to warn about
+        BoxScalingExtractor(spaces.Box(-100.0, 100.0, (3,)))
 
 
 def test_unbounded_or_unscaled_is_the_flatten_extractor():

@@ -27,7 +27,7 @@ from sb3_bae.wrappers import IntrinsicRewardLogger, PredictionErrorBonus, VIMEBo
 from sb3_bae.zoo import ZOO_ALGOS, ZOO_METHODS, build_configs, config_path
 
 ROOT = Path(__file__).resolve().parents[1]
-CONFIGS = ROOT / "zoo_configs"
+CONFIGS = ROOT / "sb3_bae" / "zoo" / "hyperparams"
 BAE_FILES = {"bae_ppo": "svgp", "bae_ppo_dk": "deep_kernel", "bae_ppo_ensemble": "ensemble"}
 TINY_BAE = ["horizon:4", "n_imagined:2", "model_train_steps:2", "planning_epochs:1", "learning_starts:4"]
 
@@ -151,9 +151,26 @@ def test_every_config_loads_for_every_env(algo, env_id, tmp_path):
 def test_default_conf_file():
     argv = with_default_conf_file(["--algo", "ppo_vime", "--env", "sb3_bae/Unichain-v0"])
     assert argv[-2:] == ["--conf-file", str(CONFIGS / "ppo_vime.yml")]
-    explicit = ["--algo", "ppo", "-conf", "other.yml"]
-    assert with_default_conf_file(explicit) == explicit
+    assert with_default_conf_file(["--algo=bae_ppo", "--env=sb3_bae/Unichain-v0"])[-1] == str(CONFIGS / "bae_ppo.yml")
+    # Every spelling of the flag that the Zoo's parser accepts counts as given (--conf is an abbreviation)
+    for flag in (["-conf", "other.yml"], ["--conf-file", "other.yml"], ["--conf", "other.yml"], ["--conf-file=other.yml"]):
+        explicit = ["--algo", "ppo", *flag]
+        assert with_default_conf_file(explicit) == explicit
     assert with_default_conf_file(["--algo", "a2c"]) == ["--algo", "a2c"]  # no file of ours: the Zoo's default
+    # The Zoo's own ppo keeps the Zoo's file on an env ours has no entry for (the Zoo's default env included)
+    assert with_default_conf_file(["--algo", "ppo", "--env", "CartPole-v1"]) == ["--algo", "ppo", "--env", "CartPole-v1"]
+    assert with_default_conf_file(["--algo", "ppo"]) == ["--algo", "ppo"]
+    assert with_default_conf_file(["--algo", "ppo", "--env", "sb3_bae/Unichain-v0"])[-1] == str(CONFIGS / "ppo.yml")
+    # Our own algorithms always get our file: the Zoo then says which env it lacks
+    assert with_default_conf_file(["--algo", "bae_ppo", "--env", "Pendulum-v1"])[-1] == str(CONFIGS / "bae_ppo.yml")
+
+
+def test_configs_ship_with_the_package():
+    # A non-editable install has the YAML files as package data, next to the module that finds them
+    parser = configparser.ConfigParser()
+    parser.read(ROOT / "setup.cfg")
+    assert "zoo/hyperparams/*.yml" in parser["options.package_data"]["sb3_bae"]
+    assert CONFIGS.is_dir() and sorted(path.stem for path in CONFIGS.glob("*.yml")) == sorted(ZOO_METHODS)
 
 
 def test_console_scripts():
@@ -203,6 +220,29 @@ def test_train_command(algo, tmp_path):
         )
         assert enjoy.returncode == 0, enjoy.stderr[-3000:]
         assert "sb3_bae-Unichain-v0.zip" in enjoy.stdout
+
+
+@pytest.mark.parametrize("algo", ["ppo_l2", "ppo_vime"])
+def test_enjoy_runs_the_agent_without_its_bonus(algo):
+    # The Zoo builds enjoy's env with the saved vec_env_wrapper: the reported reward must be the env's own
+    from rl_zoo3.utils import create_test_env
+
+    from sb3_bae.enjoy import _reporting_env_rewards, without_bonus_wrappers
+
+    hyperparams = dict(_load(algo)["sb3_bae/Unichain-v0"])
+    assert without_bonus_wrappers(hyperparams).get("vec_env_wrapper") is None
+    assert "vec_env_wrapper" in hyperparams  # the caller's dict is left as it was
+    other = {"vec_env_wrapper": [{"stable_baselines3.common.vec_env.VecMonitor": {}}, *hyperparams["vec_env_wrapper"]]}
+    assert without_bonus_wrappers(other)["vec_env_wrapper"] == [{"stable_baselines3.common.vec_env.VecMonitor": {}}]
+    create = _reporting_env_rewards(create_test_env)
+    env = create("sb3_bae/Unichain-v0", n_envs=1, should_render=False, hyperparams=hyperparams)
+    try:
+        assert not isinstance(env, (PredictionErrorBonus, VIMEBonus))
+        env.reset()
+        _, reward, _, _ = env.step([1])  # "stay" away from both ends: the chain pays nothing
+        assert reward[0] == 0.0
+    finally:
+        env.close()
 
 
 def test_optimize_command(tmp_path):

@@ -98,7 +98,8 @@ class BAEPPO(PPO):
         appendix C.2.1) lets the policy become deterministic, after which imagination only follows its one
         action; a small value keeps the other actions in imagination's reach
     :param imagined_start_fraction: fraction of the ``n_imagined`` trajectories per env that start from real
-        states drawn uniformly from the dataset instead of the current state (0: all from the current state,
+        states drawn from the dataset instead of the current state, rounded half up to a whole number of
+        trajectories (``n_imagined_from_data``; 0: all from the current state,
         Algorithm 1). Planning from the current state alone teaches the policy and the critic only what lies
         within the horizon of where the agent is; trajectories from states visited earlier let them learn the
         way to a frontier that is further away (the experiments use 0.5 for the SVGP and the ensemble,
@@ -442,14 +443,22 @@ class BAEPPO(PPO):
         coef = self.extrinsic_coef
         return lambda obs, action, next_obs: coef * reward_fn(obs, action, next_obs)  # type: ignore[operator]
 
+    @property
+    def n_imagined_from_data(self) -> int:
+        """
+        How many of each env's ``n_imagined`` trajectories start from visited states: ``imagined_start_fraction``
+        of them, rounded half up (0.5 of K=1 is 1, of K=3 is 2, of K=5 is 3).
+        """
+        return math.floor(self.imagined_start_fraction * self.n_imagined + 0.5)
+
     def _imagined_start_states(self, data: TransitionDataset) -> th.Tensor:
         """
         ``(n_envs * n_imagined, obs_dim)``: each env's ``n_imagined`` rows start from its current state, the last
-        ``round(imagined_start_fraction * n_imagined)`` of them from real states drawn from the dataset instead
-        (as ``imagined_start_sampling`` says).
+        ``n_imagined_from_data`` of them from real states drawn from the dataset instead (as
+        ``imagined_start_sampling`` says).
         """
         start_obs = obs_as_tensor(self._last_obs, self.device).float().repeat_interleave(self.n_imagined, dim=0)  # type: ignore[arg-type]
-        n_from_data = round(self.imagined_start_fraction * self.n_imagined)
+        n_from_data = self.n_imagined_from_data
         if n_from_data == 0:
             return start_obs
         visited = data.observations

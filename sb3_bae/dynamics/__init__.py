@@ -135,3 +135,11 @@ def make_dynamics(name: str, observation_space: spaces.Space, action_space: spac
     model_class = getattr(importlib.import_module(module_name), class_name)
     _check_kwargs(name, model_class, kwargs)
     return model_class(observation_space, action_space, **kwargs)
+
+
+def __getattr__(name: str) -> type:
+    # ``from sb3_bae.dynamics import SVGPDynamics``: each model class from its own module, imported on first use
+    for module_name, class_name in DYNAMICS_MODELS.values():
+        if name == class_name:
+            return getattr(importlib.import_module(module_name), class_name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

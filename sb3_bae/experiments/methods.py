@@ -67,7 +67,7 @@ class Method:
     :param description: one line for the Zoo YAML headers and the docs
     :param runner: ``"module:function"`` of the runner
     :param kwargs: the runner keyword arguments that make this method (e.g. ``{"dynamics": "svgp"}``)
-    :param zoo_algo: the RL Zoo algorithm name (``zoo_configs/<zoo_algo>.yml``), ``None`` for no YAML
+    :param zoo_algo: the RL Zoo algorithm name (``sb3_bae/zoo/hyperparams/<zoo_algo>.yml``), ``None`` for no YAML
     """
 
     name: str

@@ -157,6 +157,10 @@ def plan_jobs(
     """
     for method in methods:
         get_method(method).load_runner()  # fail fast on an unknown or unavailable method
+    # A pattern that matches no method (a typo) would run the defaults and store them as the default runs
+    unmatched = [pattern for pattern in method_kwargs or {} if not any(fnmatch.fnmatchcase(m, pattern) for m in methods)]
+    if unmatched:
+        raise ValueError(f"method_kwargs patterns {unmatched} match none of the suite's methods {list(methods)}")
     env_kwargs = dict(env_kwargs or {})
     jobs = []
     for env_id in env_ids:

@@ -2,21 +2,21 @@
 RL Zoo integration: BAEPPO, the Random baseline and the method aliases as Zoo algorithms, and the ``--optimize``
 samplers.
 
-Importing this module registers, in ``rl_zoo3.ALGOS`` (one name per YAML file of ``zoo_configs/``, so that each
+Importing this module registers, in ``rl_zoo3.ALGOS`` (one name per YAML file of ``sb3_bae/zoo/hyperparams/``, so that each
 method gets its own log sub-folder ``logs/<algo>/`` and its own default config):
 
 ==================== ============ ============================================
 algo                 class        config
 ==================== ============ ============================================
-``bae_ppo``          ``BAEPPO``   ``zoo_configs/bae_ppo.yml`` (BAE GP, SVGP)
-``bae_ppo_dk``       ``BAEPPO``   ``zoo_configs/bae_ppo_dk.yml`` (BAE DK)
-``bae_ppo_ensemble`` ``BAEPPO``   ``zoo_configs/bae_ppo_ensemble.yml`` (DeepEns)
-``ppo_l2``           ``PPO``      ``zoo_configs/ppo_l2.yml`` (l2 Error)
-``ppo_vime``         ``PPO``      ``zoo_configs/ppo_vime.yml`` (VIME)
-``random``           RandomAgent  ``zoo_configs/random.yml``
+``bae_ppo``          ``BAEPPO``   ``sb3_bae/zoo/hyperparams/bae_ppo.yml`` (BAE GP, SVGP)
+``bae_ppo_dk``       ``BAEPPO``   ``sb3_bae/zoo/hyperparams/bae_ppo_dk.yml`` (BAE DK)
+``bae_ppo_ensemble`` ``BAEPPO``   ``sb3_bae/zoo/hyperparams/bae_ppo_ensemble.yml`` (DeepEns)
+``ppo_l2``           ``PPO``      ``sb3_bae/zoo/hyperparams/ppo_l2.yml`` (l2 Error)
+``ppo_vime``         ``PPO``      ``sb3_bae/zoo/hyperparams/ppo_vime.yml`` (VIME)
+``random``           RandomAgent  ``sb3_bae/zoo/hyperparams/random.yml``
 ==================== ============ ============================================
 
-(pi-Entropy is the Zoo's own ``ppo`` with ``zoo_configs/ppo.yml``), and the matching samplers and converters in
+(pi-Entropy is the Zoo's own ``ppo`` with ``sb3_bae/zoo/hyperparams/ppo.yml``), and the matching samplers and converters in
 ``rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER`` / ``HYPERPARAMS_CONVERTER``. Registration is idempotent.
 """
 

@@ -1,4 +1,4 @@
-"""``python -m sb3_bae.zoo``: (re)write the YAML files of ``zoo_configs/`` from the experiment settings."""
+"""``python -m sb3_bae.zoo``: (re)write the YAML files of ``sb3_bae/zoo/hyperparams/`` from the experiment settings."""
 
 from sb3_bae.zoo.configs import main
 
