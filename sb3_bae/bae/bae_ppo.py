@@ -80,7 +80,10 @@ class BAEPPO(PPO):
     :param dynamics: name of a model for ``make_dynamics`` (``svgp``, ``deep_kernel``, ``ensemble``,
         ``exact_gp``, ``bnn``) or a ``DynamicsModel`` instance
     :param dynamics_kwargs: keyword arguments for the dynamics model's constructor (with a name)
-    :param learning_starts: number of real steps with uniformly random actions before planning (T_warm)
+    :param learning_starts: number of real steps with uniformly random actions before planning (T_warm),
+        counted in ``num_timesteps`` as SB3's off-policy algorithms count theirs: ``learn(reset_num_timesteps=True)``
+        (SB3's default, and the RL Zoo's ``-i``) warms up again although the dataset is kept; pass
+        ``reset_num_timesteps=False`` to go on planning from the first step
     :param plan_freq: plan (fit, imagine, update) before every ``plan_freq``-th real step after the warm-up
     :param model_train_steps: gradient steps of each (warm-started) dynamics fit
     :param horizon: imagined trajectory length J, or a schedule zeta of the progress remaining (1 -> 0)
