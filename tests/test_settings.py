@@ -30,3 +30,33 @@ def test_the_experiments_spread_the_gps_starts_from_visited_states():
     for dynamics, (fraction, sampling) in expected.items():
         model = make_bae(make_vec_env(env_id, n_envs=1, seed=0), env_id, dynamics, seed=0)
         assert (model.imagined_start_fraction, model.imagined_start_sampling) == (fraction, sampling), dynamics
+
+
+def test_nested_overrides_update_the_models_own_kwargs():
+    env_id = "sb3_bae/Unichain-v0"
+    assert bae_settings(env_id, "ensemble")["dynamics_kwargs"] == {"information_measure": "pairwise_kl"}
+    merged = bae_settings(env_id, "ensemble", dynamics_kwargs={"prior_scale": 1.0})["dynamics_kwargs"]
+    assert merged == {"information_measure": "pairwise_kl", "prior_scale": 1.0}
+    paper = bae_settings(env_id, "ensemble", dynamics_kwargs={"information_measure": "jensen_renyi"})
+    assert paper["dynamics_kwargs"] == {"information_measure": "jensen_renyi"}
+    assert DYNAMICS_SETTINGS["ensemble"]["dynamics_kwargs"] == {"information_measure": "pairwise_kl"}  # not modified
+    assert bae_settings(env_id, "svgp", dynamics_kwargs={"n_inducing": 8})["dynamics_kwargs"] == {"n_inducing": 8}
+    assert bae_settings(env_id, "ensemble", dynamics_kwargs=None)["dynamics_kwargs"] is None  # the model's own defaults
+    # The tables' nested dicts are never handed out: changing a result cannot change the next run's settings
+    settings = bae_settings(env_id, "ensemble")
+    settings["dynamics_kwargs"]["information_measure"] = "jensen_renyi"
+    assert bae_settings(env_id, "ensemble")["dynamics_kwargs"] == {"information_measure": "pairwise_kl"}
+
+
+def test_the_experiments_ensemble_uses_the_pairwise_kl_estimate():
+    # BAE DeepEns's final measure (docs/results/chain_screens/README.md, session 27)
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from sb3_bae.experiments.methods_bae import make_bae
+
+    env_id = "sb3_bae/Unichain-v0"
+    model = make_bae(make_vec_env(env_id, n_envs=1, seed=0), env_id, "ensemble", seed=0)
+    assert model.dynamics.information_measure == "pairwise_kl"
+    paper_measure = {"information_measure": "jensen_renyi"}
+    paper = make_bae(make_vec_env(env_id, n_envs=1, seed=0), env_id, "ensemble", seed=0, dynamics_kwargs=paper_measure)
+    assert paper.dynamics.information_measure == "jensen_renyi"

@@ -35,6 +35,9 @@ def test_kwargs_for_method():
     assert kwargs_for_method("bae_svgp", method_kwargs) == {"horizon": 7, "n_imagined": 2}
     assert kwargs_for_method("bae_ensemble", method_kwargs) == {"horizon": 5, "n_imagined": 2}
     assert kwargs_for_method("random", method_kwargs) == {}
+    # Patterns merge the models' own kwargs key by key, as bae_settings merges them over the experiments' settings
+    nested = {"bae_*": {"dynamics_kwargs": {"prior_scale": 1.0}}, "bae_ensemble": {"dynamics_kwargs": {"n_members": 3}}}
+    assert kwargs_for_method("bae_ensemble", nested) == {"dynamics_kwargs": {"prior_scale": 1.0, "n_members": 3}}
     with pytest.raises(ValueError, match="must be a dict"):
         kwargs_for_method("random", {"random": 3})
 

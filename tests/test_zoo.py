@@ -228,6 +228,7 @@ def test_enjoy_runs_the_agent_without_its_bonus(algo):
     from rl_zoo3.utils import create_test_env
 
     from sb3_bae.enjoy import _reporting_env_rewards, without_bonus_wrappers
+    from sb3_bae.wrappers.base import IntrinsicRewardVecEnv
 
     hyperparams = dict(_load(algo)["sb3_bae/Unichain-v0"])
     assert without_bonus_wrappers(hyperparams).get("vec_env_wrapper") is None
@@ -237,10 +238,10 @@ def test_enjoy_runs_the_agent_without_its_bonus(algo):
     create = _reporting_env_rewards(create_test_env)
     env = create("sb3_bae/Unichain-v0", n_envs=1, should_render=False, hyperparams=hyperparams)
     try:
-        assert not isinstance(env, (PredictionErrorBonus, VIMEBonus))
-        env.reset()
-        _, reward, _, _ = env.step([1])  # "stay" away from both ends: the chain pays nothing
-        assert reward[0] == 0.0
+        layer = env
+        while layer is not None:  # no bonus anywhere in the chain of wrappers
+            assert not isinstance(layer, IntrinsicRewardVecEnv), type(layer)
+            layer = getattr(layer, "venv", None)
     finally:
         env.close()
 

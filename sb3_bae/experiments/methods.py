@@ -136,7 +136,7 @@ METHODS: dict[str, Method] = {
         Method(
             "bae_ensemble",
             "BAE DeepEns",
-            "BAE DeepEns (BAEPPO with a deep ensemble, JRD)",
+            "BAE DeepEns (BAEPPO with a deep ensemble, pairwise-KL gain)",
             _BAE,
             {"dynamics": "ensemble"},
             zoo_algo="bae_ppo_ensemble",

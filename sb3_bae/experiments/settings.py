@@ -6,6 +6,7 @@ A leaf module (no torch, no SB3): the runners, the method table and the Zoo conf
 from here, so a YAML file and a suite run of the same method get the same values.
 """
 
+import copy
 from typing import Any
 
 __all__ = [
@@ -16,6 +17,7 @@ __all__ = [
     "PPO_SETTINGS",
     "WRAPPER_SETTINGS",
     "bae_settings",
+    "merge_kwargs",
 ]
 
 # The paper's planning settings per environment (section 5, appendix D): warm-up T_warm, K, J.
@@ -62,8 +64,17 @@ DYNAMICS_SETTINGS: dict[str, dict[str, Any]] = {
     # the box's far velocity edges, where the deep kernel's gain does not depend on position), 0.5 solved the
     # 3 failed seeds 0, 2, 3 (docs/results/mountain_car/README.md).
     "deep_kernel": {"model_train_steps": 20},
-    "ensemble": {"imagined_start_fraction": 0.5},
+    # The ensemble's gain is the pairwise-KL estimate of the mutual information (never negative) instead of the
+    # paper's order-2 Jensen-Renyi divergence, which goes negative beyond the visited states and walls imagination
+    # off from them: Unichain100-v0 10/20 (6/20 with the divergence), noisy-TV chain 15/20 (13/20), Mountain Car
+    # 17/20 (16/20), U-maze coverage 0.680 (0.450), medium maze 5/10 (1/10); but Unichain-v0 14/20 (19/20), where
+    # imagined trajectories leak past the chain's first state, whose far side reads as maximally informative, and
+    # Mountain Car at J=5 6/20 (8/20) (docs/results/chain_screens/README.md, session 27).
+    "ensemble": {"imagined_start_fraction": 0.5, "dynamics_kwargs": {"information_measure": "pairwise_kl"}},
 }
+
+# Keyword arguments whose values are dicts of their own: an override updates them key by key
+_NESTED = ("dynamics_kwargs", "policy_kwargs")
 
 # PPO settings shared by the reactive baselines. The paper runs one episode per experiment (e.g. Unichain
 # T=200), so PPO must update within it: an update every 40 real steps (40 divides all the paper's T).
@@ -88,7 +99,7 @@ WRAPPER_SETTINGS: dict[str, Any] = {"learning_starts": 16}
 def bae_settings(env_id: str, dynamics: str | None = None, **overrides: Any) -> dict[str, Any]:
     """
     BAEPPO keyword arguments: our defaults, those of the dynamics model, the paper's K / J / warm-up for
-    ``env_id``, then ``overrides``.
+    ``env_id``, then ``overrides`` (``merge_kwargs``: ``dynamics_kwargs`` and ``policy_kwargs`` key by key).
 
     :param env_id: a registered environment id
     :param dynamics: dynamics model name (its ``DYNAMICS_SETTINGS`` apply), or None
@@ -96,4 +107,22 @@ def bae_settings(env_id: str, dynamics: str | None = None, **overrides: Any) -> 
     :return: the keyword arguments
     """
     per_model = DYNAMICS_SETTINGS.get(dynamics, {}) if dynamics is not None else {}
-    return {**DEFAULT_SETTINGS, **per_model, **PAPER_SETTINGS.get(env_id, {}), **overrides}
+    # Copies: a caller (or BAEPPO, which keeps its dynamics_kwargs) must not share the tables' nested dicts
+    return merge_kwargs(copy.deepcopy({**DEFAULT_SETTINGS, **per_model, **PAPER_SETTINGS.get(env_id, {})}), overrides)
+
+
+def merge_kwargs(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
+    """
+    ``base`` updated with ``overrides``, ``dynamics_kwargs`` and ``policy_kwargs`` key by key (so that
+    ``dynamics_kwargs={"prior_scale": 1.0}`` keeps the ensemble's ``information_measure``; pass the key with
+    ``None`` to drop what ``base`` sets for it).
+
+    :param base: keyword arguments
+    :param overrides: keyword arguments that take precedence
+    :return: a new dict (``base`` is not modified)
+    """
+    merged = dict(base)
+    for key, value in overrides.items():
+        nested = key in _NESTED and isinstance(value, dict) and isinstance(merged.get(key), dict)
+        merged[key] = {**merged[key], **value} if nested else value
+    return merged

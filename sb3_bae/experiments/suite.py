@@ -54,6 +54,7 @@ from sb3_bae.experiments.aggregate import aggregate, env_slug, markdown_table
 from sb3_bae.experiments.methods import METHODS, get_method
 from sb3_bae.experiments.results import RunResult, load_results, run_id, run_key
 from sb3_bae.experiments.runner import default_timesteps, run_single
+from sb3_bae.experiments.settings import merge_kwargs
 from sb3_bae.experiments.tensorboard import METRICS, RUN_TAGS, read_run, run_dir, write_dashboards, write_run
 from sb3_bae.metrics import make_coverage_tracker
 
@@ -122,7 +123,8 @@ def kwargs_for_method(method: str, method_kwargs: dict[str, dict[str, Any]] | No
 
     :param method: method name
     :param method_kwargs: ``{pattern: kwargs}``, patterns being method names or shell-style wildcards
-        (``"bae_*"``); every matching entry applies, in order, later ones winning
+        (``"bae_*"``); every matching entry applies, in order, later ones winning (``dynamics_kwargs`` and
+        ``policy_kwargs`` key by key, as ``settings.merge_kwargs`` merges them)
     :return: the merged keyword arguments
     """
     merged: dict[str, Any] = {}
@@ -130,7 +132,7 @@ def kwargs_for_method(method: str, method_kwargs: dict[str, dict[str, Any]] | No
         if not isinstance(kwargs, dict):
             raise ValueError(f"method_kwargs[{pattern!r}] must be a dict of runner kwargs, got {kwargs!r}")
         if fnmatch.fnmatchcase(method, pattern):
-            merged.update(kwargs)
+            merged = merge_kwargs(merged, kwargs)
     return merged
 
 
