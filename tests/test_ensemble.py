@@ -394,3 +394,17 @@ def test_randomised_prior_is_fixed_and_added_to_every_members_mean():
         EnsembleDynamics(OBS_1D, ACT_1D, prior_scale=-1.0)
     with pytest.raises(RuntimeError, match="no prior"):
         plain.prior_mean(inputs)
+
+
+def test_prediction_floor_bounds_the_variances_and_the_gain_on_data():
+    # Trained once, predicted with and without the floor: the same members, only their predicted variances differ
+    model, x = _fitted_gap_model(information_measure="pairwise_kl", min_log_var=-12.0)
+    floored = EnsembleDynamics(OBS_1D, ACT_1D, n_members=5, information_measure="pairwise_kl", prediction_min_log_var=-3.0)
+    floored.load_state_dict(model.state_dict())
+    _, variances = floored.predict_members(*_at(x))
+    assert float(variances.min()) >= math.exp(-3.0) * float(floored.target_normalizer.std.pow(2).min()) * (1 - 1e-5)
+    on_data, far = floored.information_gain(*_at(x)), floored.information_gain(*_at(th.tensor([-4.5, 4.5])))
+    assert float(on_data.mean()) <= float(model.information_gain(*_at(x)).mean())
+    assert float(far.min()) > float(on_data.mean())  # the floor leaves the disagreement far from the data
+    with pytest.raises(ValueError, match="prediction_min_log_var"):
+        EnsembleDynamics(OBS_1D, ACT_1D, prediction_min_log_var=math.inf)

@@ -60,6 +60,14 @@ class EnsembleDynamics(DynamicsModel):
         only; ``"residual"``, also the members' mean squared error on the training data (per output, set at
         every ``fit``), so that on noiseless dynamics the members' residual fitting error, which more data would
         not remove, is not read as disagreement (training is unchanged; only predictions are floored)
+    :param prediction_min_log_var: a fixed floor on every member's predicted log-variance (normalised units),
+        applied to predictions only, on top of ``variance_floor``; ``None``: none. On noiseless dynamics the
+        members' learned variances shrink towards ``min_log_var`` and below, and every divergence between them
+        grows with the squared difference of their means over those variances, so that members which agree to a
+        hundredth of a standard deviation still read as disagreeing (measured on Unichain100-v0, session 27); a
+        floor that the fit cannot move sets how small a difference counts. Screened with the pairwise-KL estimate
+        at -4 (docs/results/chain_screens/README.md): worse on Unichain100-v0 (1/8 against 4/8), since it mutes
+        the disagreement beyond the frontier as well
     :param prior_scale: weight of each member's randomised prior function (Osband et al., 2018): a fixed MLP of
         the members' shape, drawn at construction and never trained, whose output times ``prior_scale`` is added
         to the member's mean (both in the normalised units of the model's inputs and targets, which every
@@ -89,6 +97,7 @@ class EnsembleDynamics(DynamicsModel):
         member_sampling: str = "step",
         variance_floor: str = "learned",
         prior_scale: float = 0.0,
+        prediction_min_log_var: float | None = None,
     ) -> None:
         super().__init__(observation_space, action_space, learning_rate=learning_rate)
         if n_members < 1:
@@ -105,12 +114,15 @@ class EnsembleDynamics(DynamicsModel):
             raise ValueError(f"member_sampling must be 'step', 'trajectory' or 'mean', got {member_sampling!r}")
         if variance_floor not in ("learned", "residual"):
             raise ValueError(f"variance_floor must be 'learned' or 'residual', got {variance_floor!r}")
+        if prediction_min_log_var is not None and not math.isfinite(prediction_min_log_var):
+            raise ValueError(f"prediction_min_log_var must be a finite number or None, got {prediction_min_log_var!r}")
         if isinstance(prior_scale, bool) or not isinstance(prior_scale, numbers.Real) or not 0 <= prior_scale < math.inf:
             raise ValueError(f"prior_scale must be a finite number >= 0, got {prior_scale!r}")
         self.n_members = n_members
         self.information_measure = information_measure
         self.member_sampling = member_sampling
         self.variance_floor = variance_floor
+        self.prediction_min_log_var = None if prediction_min_log_var is None else float(prediction_min_log_var)
         self.prior_scale = float(prior_scale)
         # The member of each imagined trajectory, drawn at the first step of a frozen block (trajectory sampling).
         self._trajectory_members: th.Tensor | None = None
@@ -230,10 +242,12 @@ class EnsembleDynamics(DynamicsModel):
         return total / max(n_steps, 1)
 
     def _predictive(self, inputs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        """``forward`` with the log-variances raised to ``variance_floor`` (predictions, not training)."""
+        """``forward`` with the log-variances raised to ``variance_floor`` and ``prediction_min_log_var`` (not in training)."""
         means, log_var = self(inputs)
         if self.variance_floor == "residual":
             log_var = th.maximum(log_var, self.residual_log_var)
+        if self.prediction_min_log_var is not None:
+            log_var = log_var.clamp_min(self.prediction_min_log_var)
         return means, log_var
 
     def _predict_normalized(self, inputs: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
