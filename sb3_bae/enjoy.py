@@ -11,7 +11,6 @@ The reward it reports is the environment's own: the exploration-bonus wrappers t
 train with (``vec_env_wrapper``) are left off the env the agent runs on, as they change only its rewards.
 """
 
-import importlib
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -20,11 +19,10 @@ __all__ = ["main", "without_bonus_wrappers"]
 
 
 def _is_bonus_wrapper(entry: str | dict[str, Any]) -> bool:
+    from sb3_bae.experiments.methods import import_object
     from sb3_bae.wrappers.base import IntrinsicRewardVecEnv
 
-    name = entry if isinstance(entry, str) else next(iter(entry))
-    module_name, _, class_name = name.rpartition(".")
-    wrapper = getattr(importlib.import_module(module_name), class_name, None) if module_name else None
+    wrapper = import_object(entry if isinstance(entry, str) else next(iter(entry)))
     return isinstance(wrapper, type) and issubclass(wrapper, IntrinsicRewardVecEnv)
 
 

@@ -1,7 +1,7 @@
 import pytest
 
 from sb3_bae.experiments import exploration, suite
-from sb3_bae.experiments.results import load_results
+from sb3_bae.experiments.results import load_results, save_results
 from sb3_bae.experiments.runner import default_timesteps, run_single
 
 
@@ -55,3 +55,11 @@ def test_cli(tmp_path, capsys):
     again = {r.seed: r for r in load_results(out / "runs.jsonl")}
     assert sorted(again) == [0, 1, 2] and len(load_results(out / "runs.jsonl")) == 3
     assert again[0].coverage == next(r for r in first if r.seed == 0).coverage
+
+
+def test_saved_results_load_back_in_order(tmp_path):
+    first = run_single("random", "sb3_bae/Unichain-v0", seed=0, total_timesteps=20)
+    second = run_single("random", "sb3_bae/Unichain-v0", seed=1, total_timesteps=20)
+    path = save_results(tmp_path / "new" / "runs.jsonl", [second, first])
+    assert [result.to_json() for result in load_results(path)] == [second.to_json(), first.to_json()]
+    assert not list(path.parent.glob("*.tmp"))  # written through a renamed temporary file

@@ -12,12 +12,11 @@ The report folder gets ``runs.jsonl`` (methods in the paper's order, then by see
 """
 
 import argparse
-import os
 from pathlib import Path
 
 from sb3_bae.experiments.aggregate import aggregate, latest_results
 from sb3_bae.experiments.methods import METHODS
-from sb3_bae.experiments.results import load_results
+from sb3_bae.experiments.results import load_results, save_results
 from sb3_bae.experiments.tensorboard import write_dashboards
 
 
@@ -32,10 +31,7 @@ def main() -> None:
     order = list(METHODS)
     runs = sorted(latest_results(runs), key=lambda run: (order.index(run.method), run.env_id, run.seed))
     out = Path(args.report_dir)
-    target = out / "runs.jsonl"
-    tmp = target.with_suffix(".tmp")
-    tmp.write_text("".join(run.to_json() + "\n" for run in runs))
-    os.replace(tmp, target)
+    target = save_results(out / "runs.jsonl", runs)
     aggregate(runs, out)
     write_dashboards(out / "tensorboard", runs, runs=False)
     print(f"{target}: {len(runs)} runs from {len(args.sources)} sources")

@@ -23,11 +23,10 @@ became its default::
 import argparse
 import dataclasses
 import json
-import os
 from pathlib import Path
 
 from sb3_bae.experiments.aggregate import aggregate, latest_results
-from sb3_bae.experiments.results import load_results
+from sb3_bae.experiments.results import load_results, save_results
 from sb3_bae.experiments.tensorboard import write_dashboards
 
 
@@ -61,15 +60,12 @@ def main() -> None:
         if any(run.method_kwargs for run in replaced):
             raise SystemExit(f"{target}: only runs of the former default (no method kwargs) can be kept as {old_setting}")
         replaced = [dataclasses.replace(run, method_kwargs=old_setting) for run in replaced]
-        old_to.parent.mkdir(parents=True, exist_ok=True)
-        old_to.write_text("".join(run.to_json() + "\n" for run in replaced))
+        save_results(old_to, replaced)
         print(f"{old_to}: the {len(replaced)} replaced runs, keyed with {old_setting}")
     runs = [by_seed.pop((run.env_id, run.seed), run) if run.method == args.method else run for run in previous]
     runs = latest_results(runs + list(by_seed.values()))
     envs = {run.env_id for run in replacements}
-    tmp = target.with_suffix(".tmp")
-    tmp.write_text("".join(run.to_json() + "\n" for run in runs))
-    os.replace(tmp, target)
+    save_results(target, runs)
     aggregate(runs, args.report_dir)
     write_dashboards(Path(args.report_dir) / "tensorboard", runs, runs=False)
     print(f"{target}: {len(replacements)} runs of {args.method} replaced ({', '.join(sorted(envs))})")

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["MC_Z", "RunResult", "load_results", "mc_standard_error", "run_id", "run_key"]
+__all__ = ["MC_Z", "RunResult", "load_results", "mc_standard_error", "run_id", "run_key", "save_results"]
 
 # The confidence level of the tables: 90 %, two-sided normal quantile
 MC_Z = 1.645
@@ -148,6 +148,22 @@ def load_results(path: str | os.PathLike) -> list[RunResult]:
         except (json.JSONDecodeError, TypeError):
             print(f"Skipping an unreadable line in {path}", file=sys.stderr)
     return results
+
+
+def save_results(path: str | os.PathLike, results: Sequence[RunResult]) -> Path:
+    """
+    Write a JSON-lines results file that ``load_results`` reads, atomically (a temporary file renamed).
+
+    :param path: the file (its folder is made if missing)
+    :param results: the results, in the order to write them
+    :return: the path
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text("".join(result.to_json() + "\n" for result in results))
+    os.replace(tmp, path)
+    return path
 
 
 def mc_standard_error(values: Sequence[float]) -> float | None:
