@@ -20,7 +20,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 from torch.nn import functional as F
 
 from sb3_bae.bae.imagination import ImaginationStats, ImaginedRewardFn, TerminationFn, imagine, spread_states
-from sb3_bae.bae.policies import MlpPolicy, log_prob_and_values, to_env_actions
+from sb3_bae.bae.policies import MlpPolicy, initial_entropy, log_prob_and_values, to_env_actions
 from sb3_bae.bae.reward_model import RewardModel
 from sb3_bae.common.info_keys import EXTRINSIC_REWARD, TERMINAL_OBSERVATION, TIME_LIMIT_TRUNCATED
 from sb3_bae.common.optim import adam_kwargs
@@ -28,9 +28,14 @@ from sb3_bae.common.torch_layers import BoxScalingExtractor
 from sb3_bae.dynamics import DynamicsModel, TransitionDataset, make_dynamics
 from sb3_bae.dynamics.data import check_spaces
 
-__all__ = ["BAEPPO"]
+__all__ = ["BAEPPO", "ENTROPY_FLOOR_WEIGHT"]
 
 SelfBAEPPO = TypeVar("SelfBAEPPO", bound="BAEPPO")
+
+
+#: Weight of the planning loss's penalty per nat of entropy below ``planning_min_entropy``: large against the
+#: clipped policy loss on normalised advantages (of order 0.1), so that the floor holds.
+ENTROPY_FLOOR_WEIGHT = 1.0
 
 
 class BAEPPO(PPO):
@@ -142,6 +147,13 @@ class BAEPPO(PPO):
         does: the value loss on imagined returns of tens of nats has a gradient some thousand times the policy
         loss's, so a joint clip scales the policy's gradient by what the value loss happens to be
         (``docs/results/chain_screens/planning_stats.py``). False: SB3's joint clip
+    :param planning_min_entropy: a floor on the planning policy's entropy, as a fraction of its entropy before
+        training (``sb3_bae.bae.policies.initial_entropy``: ``log n`` for ``n`` discrete actions): while the mean
+        entropy of a minibatch is below it, the planning loss adds ``ENTROPY_FLOOR_WEIGHT`` times the shortfall.
+        Above it the update is PPO's without an entropy term (the paper's). Without a floor a policy trained on
+        its own imagined batches can collapse onto one action; its batches then hold no other action whose
+        advantage could pull it back, and the real agent repeats that action for the rest of the run
+        (``docs/results/mountain_car/``). ``None``: no floor
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     """
 
@@ -200,6 +212,7 @@ class BAEPPO(PPO):
         imagined_stop_gain: float | None = None,
         imagined_support_radius: float | None = None,
         planning_clip_separately: bool = False,
+        planning_min_entropy: float | None = None,
         _init_setup_model: bool = True,
     ) -> None:
         if isinstance(env, str):
@@ -255,6 +268,7 @@ class BAEPPO(PPO):
             imagined_reward_bound=imagined_reward_bound,
             imagined_stop_gain=imagined_stop_gain,
             imagined_support_radius=imagined_support_radius,
+            planning_min_entropy=planning_min_entropy,
         )
         if not (callable(extrinsic_reward) or extrinsic_reward in ("none", "learned")):
             raise ValueError(f"extrinsic_reward must be 'none', 'learned' or a callable, got {extrinsic_reward!r}")
@@ -309,6 +323,7 @@ class BAEPPO(PPO):
         self.imagined_stop_gain = None if imagined_stop_gain is None else float(imagined_stop_gain)
         self.imagined_support_radius = None if imagined_support_radius is None else float(imagined_support_radius)
         self.planning_clip_separately = bool(planning_clip_separately)
+        self.planning_min_entropy = None if planning_min_entropy is None else float(planning_min_entropy)
         self.transition_dataset: TransitionDataset | None = None
         # Cumulative wall-clock seconds of each planning phase, for experiments and logs.
         self.timings = {"fit": 0.0, "imagine": 0.0, "update": 0.0}
@@ -336,6 +351,8 @@ class BAEPPO(PPO):
                 **self.policy_kwargs.get("features_extractor_kwargs", {}),
             }
         super()._setup_model()
+        if self.planning_min_entropy is not None:
+            initial_entropy(self.policy)  # a ValueError now for a distribution the floor cannot scale
         if isinstance(self.dynamics_name_or_model, DynamicsModel):
             self.dynamics = self.dynamics_name_or_model
             if (self.dynamics.obs_dim, self.dynamics.action_space) != (self.observation_space.shape[0], self.action_space):  # type: ignore[index]
@@ -530,13 +547,14 @@ class BAEPPO(PPO):
             for array in (buffer.values, buffer.log_probs, buffer.advantages, buffer.returns)
         )
         batch_size = min(self.planning_batch_size or max(2, n // 4), n)
+        entropy_floor = None if self.planning_min_entropy is None else self.planning_min_entropy * initial_entropy(policy)
         parameter_groups = _critic_and_the_rest(policy) if self.planning_clip_separately else [list(policy.parameters())]
-        policy_losses, value_losses, clip_fractions, approx_kls, entropies = [], [], [], [], []
+        policy_losses, value_losses, clip_fractions, approx_kls, entropies, floor_active = [], [], [], [], [], []
         for _ in range(self.planning_epochs):
             stop = False
             for index in th.randperm(n, device=self.device).split(batch_size):
                 entropy_term = None
-                if self.planning_ent_coef > 0:
+                if self.planning_ent_coef > 0 or entropy_floor is not None:
                     values, log_prob, entropy = policy.evaluate_actions(obs[index], actions[index])
                     values = values.flatten()
                     # No closed-form entropy for some distributions (SB3 returns None): use -log pi instead.
@@ -566,6 +584,10 @@ class BAEPPO(PPO):
                 if entropy_term is not None:
                     loss = loss - self.planning_ent_coef * entropy_term
                     entropies.append(entropy_term.detach())
+                if entropy_floor is not None:
+                    shortfall = F.relu(entropy_floor - entropy_term)
+                    loss = loss + ENTROPY_FLOOR_WEIGHT * shortfall
+                    floor_active.append((shortfall > 0).float())
                 policy.optimizer.zero_grad()
                 loss.backward()
                 for group in parameter_groups:
@@ -582,6 +604,8 @@ class BAEPPO(PPO):
         self.logger.record_mean("bae/clip_fraction", float(th.stack(clip_fractions).mean()))
         if entropies:
             self.logger.record_mean("bae/entropy", float(th.stack(entropies).mean()))
+        if floor_active:
+            self.logger.record_mean("bae/entropy_floor_active", float(th.stack(floor_active).mean()))
         self.logger.record("bae/learning_rate", learning_rate)
         self.logger.record("bae/n_planning_updates", self.n_planning_updates, exclude="tensorboard")
         if not all(bool(th.isfinite(p).all()) for p in policy.parameters()):
@@ -859,6 +883,9 @@ def _check_arguments(**arguments: Any) -> None:
         raise ValueError(f"planning_ent_coef must be >= 0, got {arguments['planning_ent_coef']}")
     if arguments["imagined_reward_bound"] <= 0:
         raise ValueError(f"imagined_reward_bound must be > 0, got {arguments['imagined_reward_bound']}")
+    floor = arguments["planning_min_entropy"]
+    if floor is not None and (not isinstance(floor, (int, float, np.number)) or not 0 < float(floor) <= 1):
+        raise ValueError(f"planning_min_entropy must be a number in (0, 1] or None, got {floor!r}")
     for name in ("imagined_stop_gain", "imagined_support_radius"):
         value = arguments[name]
         if value is not None and (

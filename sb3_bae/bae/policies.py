@@ -26,6 +26,7 @@ __all__ = [
     "BoundedMean",
     "MlpPolicy",
     "action_bounds",
+    "initial_entropy",
     "log_prob_and_values",
     "sample_actions",
     "to_env_actions",
@@ -145,6 +146,24 @@ def sample_actions(policy: ActorCriticPolicy, obs: th.Tensor) -> th.Tensor:
         uniform = th.rand_like(output).clamp_min(th.finfo(output.dtype).tiny)
         return (output - (-uniform.log()).log()).argmax(dim=-1)
     return output + policy.log_std.exp() * th.randn_like(output)
+
+
+def initial_entropy(policy: ActorCriticPolicy) -> float:
+    """
+    The entropy of the policy's action distribution before any training, in nats: the uniform distribution's
+    ``log n`` for ``Discrete`` (SB3 initialises the action head near zero), and the Gaussian's at the initial
+    standard deviation ``exp(log_std_init)`` for ``Box``. A scale for entropy targets that does not depend on
+    the size of the action space.
+
+    :param policy: the actor-critic
+    :raises ValueError: for other action distributions (squashed or state-dependent Gaussians, multi-discrete)
+    """
+    distribution = policy.action_dist
+    if isinstance(distribution, CategoricalDistribution):
+        return math.log(distribution.action_dim)
+    if isinstance(distribution, DiagGaussianDistribution) and not policy.squash_output:
+        return distribution.action_dim * (0.5 * math.log(2.0 * math.pi * math.e) + float(policy.log_std_init))
+    raise ValueError(f"No initial entropy for a {type(distribution).__name__} policy (Categorical and Gaussian only)")
 
 
 def log_prob_and_values(policy: ActorCriticPolicy, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
