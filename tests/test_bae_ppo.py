@@ -11,6 +11,7 @@ import sb3_bae  # noqa: F401  (registers the environments)
 from sb3_bae import BAEPPO
 from sb3_bae.bae import NonFiniteImaginationError, imagine
 from sb3_bae.bae.imagination import spread_states
+from sb3_bae.bae.policies import log_prob_and_values
 from sb3_bae.dynamics import DYNAMICS_MODELS, DynamicsModel
 
 # Tiny settings so every dynamics model runs in a few seconds.
@@ -958,3 +959,70 @@ def test_planning_clip_separately_clips_the_critic_and_the_rest_each(separately)
         # Clipped together, the critic's gradient takes nearly all of the norm and the rest is scaled down with it.
         assert np.all(np.linalg.norm(norms, axis=1) <= model.max_grad_norm + 1e-5)
         assert np.median(norms[:, 1]) < 1e-2
+
+
+def test_initial_entropy_is_the_untrained_policys():
+    from sb3_bae.bae.policies import initial_entropy
+
+    for env_id, closed_form in (("sb3_bae/Unichain-v0", np.log(3)), ("Pendulum-v1", 0.5 * np.log(2 * np.pi * np.e))):
+        model = BAEPPO("MlpPolicy", env_id, dynamics="ensemble", dynamics_kwargs={"n_members": 2}, seed=0, **TINY)
+        assert initial_entropy(model.policy) == pytest.approx(closed_form)
+        obs = th.as_tensor(np.stack([model.observation_space.sample() for _ in range(16)]))
+        with th.no_grad():
+            entropy = model.policy.get_distribution(obs).entropy()
+        # SB3 initialises the action head near zero: the fresh policy is (nearly) uniform / at exp(log_std_init).
+        th.testing.assert_close(entropy, th.full_like(entropy, closed_form), atol=1e-3, rtol=0)
+
+
+@pytest.mark.parametrize("floor", [0, 1.5, "half", float("nan")])
+def test_planning_min_entropy_must_be_a_fraction(floor):
+    with pytest.raises(ValueError, match="planning_min_entropy"):
+        BAEPPO("MlpPolicy", "sb3_bae/Unichain-v0", planning_min_entropy=floor)
+
+
+def test_planning_min_entropy_needs_a_distribution_it_can_scale():
+    with pytest.raises(ValueError, match="initial entropy"):
+        BAEPPO("MlpPolicy", "Pendulum-v1", use_sde=True, planning_min_entropy=0.5, **TINY)
+
+
+def _entropy_after_planning_on_one_action(floor: float | None) -> float:
+    """Planning phases on a batch in which action 2 always has the higher advantage, each from the last policy."""
+    env = gym.make("sb3_bae/Unichain-v0")
+    model = BAEPPO(
+        "MlpPolicy",
+        env,
+        planning_min_entropy=floor,
+        learning_rate=3e-3,
+        planning_epochs=10,
+        seed=0,
+        **{k: v for k, v in TINY.items() if k != "planning_epochs"},
+    )
+    model.set_logger(configure_null_logger())
+    generator = np.random.default_rng(0)
+    env.observation_space.seed(0)
+    n = 64
+    buffer = RolloutBuffer(n, env.observation_space, env.action_space, device="cpu", n_envs=1)
+    buffer.observations[:] = np.stack([env.observation_space.sample() for _ in range(n)])[:, None]
+    buffer.actions[:] = generator.integers(3, size=(n, 1, 1))
+    buffer.advantages[:] = np.where(buffer.actions[..., 0] == 2, 1.0, -1.0)
+    buffer.values[:], buffer.returns[:] = 0.0, 0.0
+    obs = th.as_tensor(buffer.observations.reshape(n, -1))
+    for _ in range(20):
+        with th.no_grad():
+            log_prob, _ = log_prob_and_values(model.policy, obs, th.as_tensor(buffer.actions.reshape(n)))
+        buffer.log_probs[:] = log_prob.numpy().reshape(n, 1)
+        model._planning_update(buffer)
+    with th.no_grad():
+        return float(model.policy.get_distribution(obs).entropy().mean())
+
+
+def configure_null_logger():
+    from stable_baselines3.common.logger import configure
+
+    return configure(None, [])
+
+
+def test_planning_min_entropy_keeps_the_policy_from_collapsing():
+    without, with_floor = _entropy_after_planning_on_one_action(None), _entropy_after_planning_on_one_action(0.5)
+    assert without < 0.2 * np.log(3)  # the collapse the floor is for
+    assert with_floor > 0.4 * np.log(3)

@@ -33,9 +33,10 @@ __all__ = ["BAEPPO", "ENTROPY_FLOOR_WEIGHT"]
 SelfBAEPPO = TypeVar("SelfBAEPPO", bound="BAEPPO")
 
 
-#: Weight of the planning loss's penalty per nat of entropy below ``planning_min_entropy``: large against the
-#: clipped policy loss on normalised advantages (of order 0.1), so that the floor holds.
-ENTROPY_FLOOR_WEIGHT = 1.0
+#: Weight of the planning loss's penalty per nat of entropy below ``planning_min_entropy``. The penalty's gradient
+#: fades as the policy sharpens; at 1 a policy loss that favours one action still wins below the floor, from 3 on
+#: the floor holds (``tests/test_bae_ppo.py::test_planning_min_entropy_keeps_the_policy_from_collapsing``).
+ENTROPY_FLOOR_WEIGHT = 10.0
 
 
 class BAEPPO(PPO):
