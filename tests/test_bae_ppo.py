@@ -625,6 +625,8 @@ def test_no_warm_up_warning_when_continuing_past_the_warm_up():
         ({"imagined_obs_margin": -5}, "imagined_obs_margin"),
         ({"imagined_obs_margin": float("nan")}, "imagined_obs_margin"),
         ({"horizon": 2.7}, "horizon"),
+        ({"horizon": True}, "horizon"),
+        ({"n_imagined": True}, "n_imagined"),
         ({"n_imagined": 2.5}, "n_imagined"),
         ({"eig_coef": float("nan")}, "eig_coef"),
         ({"extrinsic_coef": float("inf")}, "extrinsic_coef"),
@@ -1026,3 +1028,43 @@ def test_planning_min_entropy_keeps_the_policy_from_collapsing():
     without, with_floor = _entropy_after_planning_on_one_action(None), _entropy_after_planning_on_one_action(0.5)
     assert without < 0.2 * np.log(3)  # the collapse the floor is for
     assert with_floor > 0.4 * np.log(3)
+
+
+def test_an_observation_wrapper_above_vec_normalize_is_refused_at_construction():
+    from stable_baselines3.common.vec_env import VecFrameStack, VecNormalize
+
+    env = VecFrameStack(VecNormalize(make_vec_env("Pendulum-v1", n_envs=1, seed=0)), n_stack=2)
+    with pytest.raises(ValueError, match="VecNormalize"):
+        BAEPPO("MlpPolicy", env, **TINY)
+    # Inside VecNormalize the stacked observations are the ones it normalises: that works.
+    model = BAEPPO("MlpPolicy", VecNormalize(VecFrameStack(make_vec_env("Pendulum-v1", n_envs=1, seed=0), 2)), **TINY)
+    model.learn(TINY["learning_starts"] + 2)
+
+
+def test_the_dataset_keeps_the_envs_rewards_under_vec_normalize():
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    env = VecNormalize(make_vec_env("sb3_bae/MountainCarSparse-v0", n_envs=1, seed=0))  # norm_reward=True
+    model = BAEPPO("MlpPolicy", env, dynamics="ensemble", dynamics_kwargs={"n_members": 2}, seed=0, **TINY)
+    model.learn(TINY["learning_starts"] + 3)
+    np.testing.assert_array_equal(model.transition_dataset.rewards.numpy(), -1.0)  # -1 per step until the goal
+
+
+class ActionLocals(BaseCallback):
+    def __init__(self) -> None:
+        super().__init__()
+        self.seen: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def _on_step(self) -> bool:
+        self.seen.append((self.locals["actions"], self.locals["clipped_actions"]))
+        return True
+
+
+def test_callbacks_see_the_actions_under_ppos_names():
+    callback = ActionLocals()
+    model = BAEPPO("MlpPolicy", "Pendulum-v1", dynamics="ensemble", dynamics_kwargs={"n_members": 2}, seed=0, **TINY)
+    model.learn(TINY["learning_starts"] + 2, callback=callback)
+    assert len(callback.seen) == TINY["learning_starts"] + 2
+    for actions, clipped in callback.seen:
+        assert actions.shape == clipped.shape == (1, 1)
+        assert np.all(np.abs(clipped) <= 2.0)  # Pendulum's bounds

@@ -187,3 +187,14 @@ def test_callback_reads_reset_infos_through_sb3_vec_wrappers():
     PPO("MlpPolicy", venv, n_steps=16, batch_size=16, seed=0).learn(32, callback=callback)
     assert len(callback.coverage) == 32
     assert callback.coverage[0] >= 1 / 50  # the spawn state counted although VecNormalize hides reset_infos
+
+
+def test_a_callback_reused_across_learn_calls_counts_the_start_once():
+    # No episode ends within 40 steps (the goal is 47 states away): every observed state is the start or a step's.
+    env = make_vec_env("sb3_bae/Unichain-v0", n_envs=1, seed=0)
+    model = PPO("MlpPolicy", env, n_steps=10, batch_size=10, n_epochs=1, seed=0)
+    coverage = CoverageCallback()
+    model.learn(20, callback=coverage)
+    model.learn(20, callback=coverage, reset_num_timesteps=False)
+    assert coverage.tracker.n_steps == 40
+    assert int(coverage.tracker.visit_counts.sum()) == 40 + 1

@@ -412,3 +412,29 @@ def test_inf_observation_at_reset_and_in_observe() -> None:
 def test_info_keys_are_the_shared_constants() -> None:
     _, infos = run_constant_action(PredictionErrorBonus(make_venv(), learning_starts=1, batch_size=1), 3)
     assert all(EXTRINSIC_REWARD in info and INTRINSIC_REWARD in info for step in infos for info in step)
+
+
+@pytest.mark.parametrize("bonus", [PredictionErrorBonus, VIMEBonus])
+def test_an_unseeded_bonus_model_takes_the_algorithms_seed(bonus):
+    def weights(wrapper) -> list[th.Tensor]:
+        return [
+            p.detach().clone()
+            for module in wrapper._state_modules().values()
+            if isinstance(module, th.nn.Module)
+            for p in module.parameters()
+        ]
+
+    runs = []
+    for global_seed in (1, 2):
+        th.manual_seed(global_seed)  # what the wrapper would otherwise be built from
+        wrapper = bonus(DummyVecEnv([lambda: gym.make("Pendulum-v1")]))
+        PPO("MlpPolicy", wrapper, seed=3, n_steps=8, batch_size=8)
+        runs.append(weights(wrapper))
+    for first, second in zip(*runs, strict=True):
+        th.testing.assert_close(first, second, rtol=0, atol=0)
+    # A wrapper with its own seed keeps it.
+    own = bonus(DummyVecEnv([lambda: gym.make("Pendulum-v1")]), seed=5)
+    expected = weights(own)
+    PPO("MlpPolicy", own, seed=3, n_steps=8, batch_size=8)
+    for before, after in zip(expected, weights(own), strict=True):
+        th.testing.assert_close(before, after, rtol=0, atol=0)

@@ -98,9 +98,11 @@ class BAEPPO(PPO):
     :param eig_coef: weight of the expected information gain in the imagined reward
     :param extrinsic_reward: extrinsic part of the imagined reward: ``"none"``, ``"learned"`` (a reward model
         fitted on the real rewards) or a callable ``reward_fn(obs, action, next_obs) -> (batch,)`` on tensors
-        (returning a tensor or an array)
+        (returning a tensor or an array). Its states are in the units the agent sees: normalised under
+        ``VecNormalize`` (``VecNormalize.unnormalize_obs`` maps them back); its actions are the env's
     :param extrinsic_coef: weight of the extrinsic part
-    :param termination_fn: optional ``termination_fn(obs, action, next_obs) -> (batch,) bool`` for imagination
+    :param termination_fn: optional ``termination_fn(obs, action, next_obs) -> (batch,) bool`` for imagination,
+        called as ``reward_fn`` is (the same units)
     :param planning_epochs: PPO epochs on each imagined batch
     :param planning_batch_size: minibatch size of the imagined update (default: a quarter of the batch)
     :param planning_ent_coef: entropy coefficient of the imagined update; 0 (the paper's fully exploitative PPO,
@@ -404,9 +406,26 @@ class BAEPPO(PPO):
         return self._imagined_buffers[horizon]
 
     def _observation_normalizer(self) -> VecNormalize | None:
-        """The env's ``VecNormalize`` if it normalises observations (the agent then sees other units than the env's)."""
+        """
+        The env's ``VecNormalize`` if it normalises observations (the agent then sees other units than the env's).
+
+        :raises ValueError: when a wrapper above it changes the observations (e.g. ``VecFrameStack``): the env's own
+            observations that ``VecNormalize`` returns would then not be the ones the agent sees
+        """
         vec_normalize = self.get_vec_normalize_env()
-        return vec_normalize if vec_normalize is not None and vec_normalize.norm_obs else None
+        if vec_normalize is None or not vec_normalize.norm_obs:
+            return None
+        wrapper = self.env
+        while wrapper is not vec_normalize:
+            if wrapper.observation_space != vec_normalize.observation_space:
+                raise ValueError(
+                    f"BAEPPO needs VecNormalize as the outermost wrapper that changes observations, but "
+                    f"{type(wrapper).__name__} above it turns {vec_normalize.observation_space} into "
+                    f"{wrapper.observation_space}. Wrap it inside VecNormalize instead, e.g. "
+                    "VecNormalize(VecFrameStack(venv, n_stack))."
+                )
+            wrapper = wrapper.venv  # type: ignore[attr-defined]
+        return vec_normalize
 
     def planning_dataset(self) -> TransitionDataset:
         """
@@ -699,8 +718,10 @@ class BAEPPO(PPO):
             # Stored before the callback sees the step: a checkpoint then holds every real transition, and a
             # run stopped by a callback goes on from the right state when learn is called again.
             self._store_transitions(env_actions, new_obs, rewards, dones, infos)
+            # PPO.collect_rollouts' names, which callbacks read: the policy's actions and the env's (clipped) ones.
+            actions, clipped_actions = actions_t.cpu().numpy(), env_actions
             if self.real_update:
-                self._add_to_rollout(rollout_buffer, actions_t.cpu().numpy(), rewards, dones, infos, values, log_probs)
+                self._add_to_rollout(rollout_buffer, actions, rewards, dones, infos, values, log_probs)
             self._last_obs = new_obs  # type: ignore[assignment]
             self._last_episode_starts = dones
 
@@ -747,6 +768,10 @@ class BAEPPO(PPO):
             if terminal is not None:
                 # VecNormalize normalises the terminal observation in the info, as SB3's replay buffers undo it.
                 next_obs[idx] = terminal if vec_normalize is None else vec_normalize.unnormalize_obs(terminal)
+        reward_normalizer = self.get_vec_normalize_env()
+        if reward_normalizer is not None:
+            # The env's own rewards, as SB3's replay buffers store them: normalised ones follow moving statistics.
+            rewards = reward_normalizer.get_original_reward()
         extrinsic = np.array([info.get(EXTRINSIC_REWARD, reward) for info, reward in zip(infos, rewards)], dtype=np.float64)
         self.transition_dataset.add(obs, env_actions, next_obs, rewards=extrinsic)  # type: ignore[arg-type]
 
@@ -850,6 +875,8 @@ def _critic_and_the_rest(policy: ActorCriticPolicy) -> list[list[th.Tensor]]:
 
 
 def _is_whole(value: Any) -> bool:
+    if isinstance(value, (bool, np.bool_)):
+        return False  # True is an int to Python, not a count
     return isinstance(value, (int, np.integer)) or (isinstance(value, float) and value.is_integer())
 
 

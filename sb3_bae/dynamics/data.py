@@ -32,8 +32,13 @@ def check_spaces(observation_space: spaces.Space, action_space: spaces.Space) ->
                 "Image or matrix observations are not supported; flatten them "
                 "(gymnasium.wrappers.FlattenObservation) if their entries are state variables."
             )
-        else:
+        elif isinstance(observation_space, (spaces.Dict, spaces.Tuple)):
             hint = "Flatten Dict or Tuple observations first (gymnasium.wrappers.FlattenObservation)."
+        else:
+            hint = (
+                "Encode discrete observations as a vector first (gymnasium.wrappers.FlattenObservation turns "
+                "Discrete, MultiDiscrete and MultiBinary ones into a flat Box)."
+            )
         raise ValueError(f"Dynamics models need a flat Box observation space, got {observation_space}. {hint}")
     if not isinstance(action_space, (spaces.Discrete, spaces.Box)):
         raise ValueError(f"Dynamics models support Discrete and Box action spaces, got {action_space}.")

@@ -214,7 +214,8 @@ class VariationalGPHead(nn.Module):
             centres = kmeans(inputs, self.n_inducing)
         else:
             repeats = inputs[th.arange(self.n_inducing, device=inputs.device) % n]
-            spread = inputs.std(dim=0, keepdim=True).nan_to_num(0.0).clamp_min(1e-2)
+            # One point has no spread (and torch warns about its std): the floor alone shifts the copies.
+            spread = (inputs.std(dim=0, keepdim=True) if n > 1 else th.zeros_like(inputs[:1])).clamp_min(1e-2)
             centres = repeats + 0.05 * spread * th.randn_like(repeats)
             centres[:n] = inputs
         self.inducing_points.copy_(centres.expand_as(self.inducing_points))

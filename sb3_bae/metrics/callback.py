@@ -83,8 +83,10 @@ class CoverageCallback(BaseCallback):
         n_envs = self.training_env.num_envs
         if len(self._running_returns) != n_envs:
             self._running_returns = np.zeros(n_envs)
-        for info in self._reset_infos():
-            self.tracker.observe_reset(info)
+        if self.num_timesteps == 0:
+            # SB3 resets the env only for a fresh count; learn(reset_num_timesteps=False) goes on from the last state.
+            for info in self._reset_infos():
+                self.tracker.observe_reset(info)
 
     def _reset_infos(self) -> list[dict[str, Any]]:
         # SB3's own VecEnvWrappers (VecNormalize, VecMonitor, ...) do not forward ``reset_infos``: read them from

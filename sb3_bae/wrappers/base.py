@@ -28,6 +28,7 @@ import math
 import numbers
 import time
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -245,6 +246,22 @@ class BonusModel(ABC):
     def _store(self, obs: np.ndarray, actions: np.ndarray, next_obs: np.ndarray) -> None:  # noqa: B027 (optional hook)
         """Called after the transitions enter the replay buffer, for a model that keeps its own storage."""
 
+    def _build_networks(self, seed: int | None) -> None:  # noqa: B027 (optional hook)
+        """(Re)build the networks and their optimiser from ``seed`` (torch's global generator if None)."""
+
+    def seed(self, seed: int | None) -> None:
+        """
+        Seed a model that was built without a seed and has not seen a transition yet: its networks are built
+        again from ``seed`` (``_build_networks``). SB3's algorithms seed their env with their own seed, so
+        ``PPO(..., seed=s)`` on a bonus wrapper makes the bonus repeatable as well. A model built with its own
+        seed, or one that has started learning, is left as it is.
+
+        :param seed: the seed, ``None`` for no change
+        """
+        if seed is None or self.seed_value is not None or self.num_timesteps > 0:
+            return
+        self._build_networks(int(seed))
+
     def _extra_state(self) -> dict[str, Any]:
         """Further state (tensors and numbers) that ``save`` writes; empty by default."""
         return {}
@@ -444,6 +461,11 @@ class IntrinsicRewardVecEnv(BonusModelAttributes, VecEnvWrapper):
                     f"{np.asarray(values)[rows[0]]}. The bonus model cannot learn from NaN or inf states; check the "
                     "environment (stable_baselines3.common.vec_env.VecCheckNan finds the first such step)."
                 )
+
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        """Seed the wrapped envs and a bonus model built without a seed (``BonusModel.seed``), as SB3 seeds envs."""
+        self.bonus_model.seed(seed)
+        return self.venv.seed(seed)
 
     def reset(self) -> VecEnvObs:
         obs = self.venv.reset()

@@ -121,6 +121,10 @@ class PredictionErrorModel(BonusModel):
         self.clip_obs = float(clip_obs)
         self.action_encoder = ActionEncoder(self.action_space)
         self.obs_normalizer = Normalizer(self.obs_dim).to(self.device)
+        self._build_networks(seed)
+        self.inverse_loss = float("nan")
+
+    def _build_networks(self, seed: int | None) -> None:
         act_dim = self.action_encoder.dim
         with th.random.fork_rng(devices=[]):
             if seed is not None:
@@ -128,11 +132,10 @@ class PredictionErrorModel(BonusModel):
             self.forward_model = _mlp(self.feature_dim + act_dim, self.feature_dim, self.net_arch).to(self.device)
             self.encoder: nn.Module | None = None
             self.inverse_model: nn.Module | None = None
-            if features == "icm":
+            if self.features == "icm":
                 self.encoder = _mlp(self.obs_dim, self.feature_dim, self.net_arch).to(self.device)
                 self.inverse_model = _mlp(2 * self.feature_dim, act_dim, self.net_arch).to(self.device)
         self.optimizer = th.optim.Adam(self._networks().parameters(), lr=self.learning_rate)
-        self.inverse_loss = float("nan")
 
     def _networks(self) -> nn.ModuleDict:
         networks = {"forward_model": self.forward_model}

@@ -118,6 +118,12 @@ class VIMEModel(BonusModel):
         self.kl_window = int(kl_window)
         self.n_updates = int(n_updates)
         self.bnn_kwargs = {**DEFAULT_BNN_KWARGS, **(bnn_kwargs or {})}
+        self._build_networks(seed)
+        self.dataset = self._new_dataset()
+        self.recent_kl: deque[float] = deque(maxlen=kl_window)
+        self.last_information_gain = np.zeros(self.n_envs, dtype=np.float32)
+
+    def _build_networks(self, seed: int | None) -> None:
         with th.random.fork_rng(devices=[]):
             if seed is not None:
                 th.manual_seed(seed)
@@ -128,12 +134,10 @@ class VIMEModel(BonusModel):
                 batch_size=self.batch_size,
                 **self.bnn_kwargs,
             ).to(self.device)
+        # The weight draws of the information gain: from the seed, or from torch's global generator (as the
+        # networks are) so that a seeded program repeats them and different seeds differ.
         self.generator = th.Generator(device=self.device)
-        if seed is not None:
-            self.generator.manual_seed(seed)
-        self.dataset = self._new_dataset()
-        self.recent_kl: deque[float] = deque(maxlen=kl_window)
-        self.last_information_gain = np.zeros(self.n_envs, dtype=np.float32)
+        self.generator.manual_seed(seed if seed is not None else int(th.randint(2**62, ())))
 
     def _new_dataset(self) -> TransitionDataset:
         return self.dynamics.make_dataset(capacity=min(self.buffer_size, 1024))
