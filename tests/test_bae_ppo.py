@@ -963,27 +963,31 @@ def test_planning_clip_separately_clips_the_critic_and_the_rest_each(separately)
         assert np.median(norms[:, 1]) < 1e-2
 
 
-def test_initial_entropy_is_the_untrained_policys():
-    from sb3_bae.bae.policies import initial_entropy
+def test_entropy_floor_closed_forms():
+    from sb3_bae.bae.policies import entropy_floor
 
-    for env_id, closed_form in (("sb3_bae/Unichain-v0", np.log(3)), ("Pendulum-v1", 0.5 * np.log(2 * np.pi * np.e))):
-        model = BAEPPO("MlpPolicy", env_id, dynamics="ensemble", dynamics_kwargs={"n_members": 2}, seed=0, **TINY)
-        assert initial_entropy(model.policy) == pytest.approx(closed_form)
-        obs = th.as_tensor(np.stack([model.observation_space.sample() for _ in range(16)]))
-        with th.no_grad():
-            entropy = model.policy.get_distribution(obs).entropy()
-        # SB3 initialises the action head near zero: the fresh policy is (nearly) uniform / at exp(log_std_init).
-        th.testing.assert_close(entropy, th.full_like(entropy, closed_form), atol=1e-3, rtol=0)
+    model = BAEPPO("MlpPolicy", "sb3_bae/Unichain-v0", dynamics="ensemble", dynamics_kwargs={"n_members": 2}, **TINY)
+    obs = th.as_tensor(np.stack([model.observation_space.sample() for _ in range(16)]))
+    with th.no_grad():
+        entropy = model.policy.get_distribution(obs).entropy()
+    # SB3 initialises the action head near zero: the fresh categorical policy is (nearly) uniform.
+    th.testing.assert_close(entropy, th.full_like(entropy, np.log(3)), atol=1e-3, rtol=0)
+    assert entropy_floor(model.policy, 0.3) == pytest.approx(0.3 * np.log(3))
+    # A Gaussian's: its initial standard deviations scaled by the fraction, also where the entropy is negative.
+    for log_std_init in (0.0, -2.0):
+        model = BAEPPO("MlpPolicy", "Pendulum-v1", policy_kwargs={"log_std_init": log_std_init}, **TINY)
+        expected = th.distributions.Normal(0.0, 0.3 * np.exp(log_std_init)).entropy()
+        assert entropy_floor(model.policy, 0.3) == pytest.approx(float(expected))
 
 
-@pytest.mark.parametrize("floor", [0, 1.5, "half", float("nan")])
+@pytest.mark.parametrize("floor", [0, 1.5, "half", float("nan"), True])
 def test_planning_min_entropy_must_be_a_fraction(floor):
     with pytest.raises(ValueError, match="planning_min_entropy"):
         BAEPPO("MlpPolicy", "sb3_bae/Unichain-v0", planning_min_entropy=floor)
 
 
 def test_planning_min_entropy_needs_a_distribution_it_can_scale():
-    with pytest.raises(ValueError, match="initial entropy"):
+    with pytest.raises(ValueError, match="entropy floor"):
         BAEPPO("MlpPolicy", "Pendulum-v1", use_sde=True, planning_min_entropy=0.5, **TINY)
 
 
@@ -1030,6 +1034,12 @@ def test_planning_min_entropy_keeps_the_policy_from_collapsing():
     assert with_floor > 0.4 * np.log(3)
 
 
+def test_planning_min_entropy_needs_its_weight(monkeypatch):
+    # Why ENTROPY_FLOOR_WEIGHT is 10: at 1 the penalty's gradient, fading as the policy sharpens, loses.
+    monkeypatch.setattr("sb3_bae.bae.bae_ppo.ENTROPY_FLOOR_WEIGHT", 1.0)
+    assert _entropy_after_planning_on_one_action(0.5) < 0.1 * np.log(3)
+
+
 def test_an_observation_wrapper_above_vec_normalize_is_refused_at_construction():
     from stable_baselines3.common.vec_env import VecFrameStack, VecNormalize
 
@@ -1062,9 +1072,20 @@ class ActionLocals(BaseCallback):
 
 def test_callbacks_see_the_actions_under_ppos_names():
     callback = ActionLocals()
-    model = BAEPPO("MlpPolicy", "Pendulum-v1", dynamics="ensemble", dynamics_kwargs={"n_members": 2}, seed=0, **TINY)
-    model.learn(TINY["learning_starts"] + 2, callback=callback)
-    assert len(callback.seen) == TINY["learning_starts"] + 2
-    for actions, clipped in callback.seen:
-        assert actions.shape == clipped.shape == (1, 1)
-        assert np.all(np.abs(clipped) <= 2.0)  # Pendulum's bounds
+    # A wide Gaussian (and SB3's unbounded mean) so that the policy's actions leave Pendulum's bounds [-2, 2].
+    model = BAEPPO(
+        "MlpPolicy",
+        "Pendulum-v1",
+        dynamics="ensemble",
+        dynamics_kwargs={"n_members": 2},
+        policy_kwargs={"log_std_init": 2.0, "bounded_mean": False},
+        seed=0,
+        **{**TINY, "learning_starts": 0},
+    )
+    model.learn(8, callback=callback)
+    assert len(callback.seen) == 8
+    actions = np.concatenate([a for a, _ in callback.seen])
+    clipped = np.concatenate([c for _, c in callback.seen])
+    assert actions.shape == clipped.shape == (8, 1)
+    assert np.any(np.abs(actions) > 2.0)
+    np.testing.assert_allclose(clipped, np.clip(actions, -2.0, 2.0))

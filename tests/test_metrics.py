@@ -198,3 +198,13 @@ def test_a_callback_reused_across_learn_calls_counts_the_start_once():
     model.learn(20, callback=coverage, reset_num_timesteps=False)
     assert coverage.tracker.n_steps == 40
     assert int(coverage.tracker.visit_counts.sum()) == 40 + 1
+
+
+def test_a_callback_reused_after_a_reset_counts_the_new_start():
+    # set_env forces a reset at the next learn, even with reset_num_timesteps=False: that start is visited too.
+    model = PPO("MlpPolicy", make_vec_env("sb3_bae/Unichain-v0", n_envs=1, seed=0), n_steps=10, batch_size=10, n_epochs=1)
+    coverage = CoverageCallback()
+    model.learn(20, callback=coverage)
+    model.set_env(make_vec_env("sb3_bae/Unichain-v0", n_envs=1, seed=1))
+    model.learn(20, callback=coverage, reset_num_timesteps=False)
+    assert int(coverage.tracker.visit_counts.sum()) == 40 + 2

@@ -20,7 +20,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 from torch.nn import functional as F
 
 from sb3_bae.bae.imagination import ImaginationStats, ImaginedRewardFn, TerminationFn, imagine, spread_states
-from sb3_bae.bae.policies import MlpPolicy, initial_entropy, log_prob_and_values, to_env_actions
+from sb3_bae.bae.policies import MlpPolicy, entropy_floor, log_prob_and_values, to_env_actions
 from sb3_bae.bae.reward_model import RewardModel
 from sb3_bae.common.info_keys import EXTRINSIC_REWARD, TERMINAL_OBSERVATION, TIME_LIMIT_TRUNCATED
 from sb3_bae.common.optim import adam_kwargs
@@ -34,8 +34,8 @@ SelfBAEPPO = TypeVar("SelfBAEPPO", bound="BAEPPO")
 
 
 #: Weight of the planning loss's penalty per nat of entropy below ``planning_min_entropy``. The penalty's gradient
-#: fades as the policy sharpens; at 1 a policy loss that favours one action still wins below the floor, from 3 on
-#: the floor holds (``tests/test_bae_ppo.py::test_planning_min_entropy_keeps_the_policy_from_collapsing``).
+#: fades as the policy sharpens: at 1 a policy loss that favours one action still wins below the floor, at 10 the
+#: floor holds (``tests/test_bae_ppo.py``, ``test_planning_min_entropy_*``).
 ENTROPY_FLOOR_WEIGHT = 10.0
 
 
@@ -150,13 +150,15 @@ class BAEPPO(PPO):
         does: the value loss on imagined returns of tens of nats has a gradient some thousand times the policy
         loss's, so a joint clip scales the policy's gradient by what the value loss happens to be
         (``docs/results/chain_screens/planning_stats.py``). False: SB3's joint clip
-    :param planning_min_entropy: a floor on the planning policy's entropy, as a fraction of its entropy before
-        training (``sb3_bae.bae.policies.initial_entropy``: ``log n`` for ``n`` discrete actions): while the mean
-        entropy of a minibatch is below it, the planning loss adds ``ENTROPY_FLOOR_WEIGHT`` times the shortfall.
-        Above it the update is PPO's without an entropy term (the paper's). Without a floor a policy trained on
-        its own imagined batches can collapse onto one action; its batches then hold no other action whose
-        advantage could pull it back, and the real agent repeats that action for the rest of the run
-        (``docs/results/mountain_car/``). ``None``: no floor
+    :param planning_min_entropy: a floor on the planning policy's entropy, relative to its randomness before
+        training (``sb3_bae.bae.policies.entropy_floor``: this fraction of ``log n`` for ``n`` discrete actions; for
+        a Gaussian, its initial standard deviations scaled by this fraction): while the mean entropy over an
+        imagined minibatch is below it, the planning loss adds ``ENTROPY_FLOOR_WEIGHT`` times the shortfall;
+        above it nothing is added (with ``planning_ent_coef=0``, the paper's PPO without an entropy term). The
+        floor is on the batch's mean, so the policy can still be sharper than it at some states. Without a floor a
+        policy trained on its own imagined batches can collapse onto one action; its batches then hold no other
+        action whose advantage could pull it back, and the real agent repeats that action for the rest of the
+        run (``docs/results/mountain_car/``). ``None``: no floor
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     """
 
@@ -355,7 +357,7 @@ class BAEPPO(PPO):
             }
         super()._setup_model()
         if self.planning_min_entropy is not None:
-            initial_entropy(self.policy)  # a ValueError now for a distribution the floor cannot scale
+            entropy_floor(self.policy, self.planning_min_entropy)  # a ValueError now for a distribution it cannot scale
         if isinstance(self.dynamics_name_or_model, DynamicsModel):
             self.dynamics = self.dynamics_name_or_model
             if (self.dynamics.obs_dim, self.dynamics.action_space) != (self.observation_space.shape[0], self.action_space):  # type: ignore[index]
@@ -409,15 +411,16 @@ class BAEPPO(PPO):
         """
         The env's ``VecNormalize`` if it normalises observations (the agent then sees other units than the env's).
 
-        :raises ValueError: when a wrapper above it changes the observations (e.g. ``VecFrameStack``): the env's own
-            observations that ``VecNormalize`` returns would then not be the ones the agent sees
+        :raises ValueError: when a wrapper above it changes the observations' shape (e.g. ``VecFrameStack``): the
+            env's own observations that ``VecNormalize`` returns would then not be the ones the agent sees (a
+            wrapper that changes their values in place cannot be told apart and is not caught)
         """
         vec_normalize = self.get_vec_normalize_env()
         if vec_normalize is None or not vec_normalize.norm_obs:
             return None
         wrapper = self.env
         while wrapper is not vec_normalize:
-            if wrapper.observation_space != vec_normalize.observation_space:
+            if wrapper.observation_space.shape != vec_normalize.observation_space.shape:
                 raise ValueError(
                     f"BAEPPO needs VecNormalize as the outermost wrapper that changes observations, but "
                     f"{type(wrapper).__name__} above it turns {vec_normalize.observation_space} into "
@@ -567,14 +570,14 @@ class BAEPPO(PPO):
             for array in (buffer.values, buffer.log_probs, buffer.advantages, buffer.returns)
         )
         batch_size = min(self.planning_batch_size or max(2, n // 4), n)
-        entropy_floor = None if self.planning_min_entropy is None else self.planning_min_entropy * initial_entropy(policy)
+        floor = None if self.planning_min_entropy is None else entropy_floor(policy, self.planning_min_entropy)
         parameter_groups = _critic_and_the_rest(policy) if self.planning_clip_separately else [list(policy.parameters())]
         policy_losses, value_losses, clip_fractions, approx_kls, entropies, floor_active = [], [], [], [], [], []
         for _ in range(self.planning_epochs):
             stop = False
             for index in th.randperm(n, device=self.device).split(batch_size):
                 entropy_term = None
-                if self.planning_ent_coef > 0 or entropy_floor is not None:
+                if self.planning_ent_coef > 0 or floor is not None:
                     values, log_prob, entropy = policy.evaluate_actions(obs[index], actions[index])
                     values = values.flatten()
                     # No closed-form entropy for some distributions (SB3 returns None): use -log pi instead.
@@ -604,8 +607,8 @@ class BAEPPO(PPO):
                 if entropy_term is not None:
                     loss = loss - self.planning_ent_coef * entropy_term
                     entropies.append(entropy_term.detach())
-                if entropy_floor is not None:
-                    shortfall = F.relu(entropy_floor - entropy_term)
+                if floor is not None:
+                    shortfall = F.relu(floor - entropy_term)
                     loss = loss + ENTROPY_FLOOR_WEIGHT * shortfall
                     floor_active.append((shortfall > 0).float())
                 policy.optimizer.zero_grad()
@@ -912,7 +915,9 @@ def _check_arguments(**arguments: Any) -> None:
     if arguments["imagined_reward_bound"] <= 0:
         raise ValueError(f"imagined_reward_bound must be > 0, got {arguments['imagined_reward_bound']}")
     floor = arguments["planning_min_entropy"]
-    if floor is not None and (not isinstance(floor, (int, float, np.number)) or not 0 < float(floor) <= 1):
+    if floor is not None and (
+        isinstance(floor, (bool, np.bool_)) or not isinstance(floor, (int, float, np.number)) or not 0 < float(floor) <= 1
+    ):
         raise ValueError(f"planning_min_entropy must be a number in (0, 1] or None, got {floor!r}")
     for name in ("imagined_stop_gain", "imagined_support_radius"):
         value = arguments[name]

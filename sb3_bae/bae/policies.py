@@ -26,7 +26,7 @@ __all__ = [
     "BoundedMean",
     "MlpPolicy",
     "action_bounds",
-    "initial_entropy",
+    "entropy_floor",
     "log_prob_and_values",
     "sample_actions",
     "to_env_actions",
@@ -148,22 +148,24 @@ def sample_actions(policy: ActorCriticPolicy, obs: th.Tensor) -> th.Tensor:
     return output + policy.log_std.exp() * th.randn_like(output)
 
 
-def initial_entropy(policy: ActorCriticPolicy) -> float:
+def entropy_floor(policy: ActorCriticPolicy, fraction: float) -> float:
     """
-    The entropy of the policy's action distribution before any training, in nats: the uniform distribution's
-    ``log n`` for ``Discrete`` (SB3 initialises the action head near zero), and the Gaussian's at the initial
-    standard deviation ``exp(log_std_init)`` for ``Box``. A scale for entropy targets that does not depend on
-    the size of the action space.
+    An entropy in nats that keeps ``fraction`` of the untrained policy's randomness: for ``Discrete``, ``fraction``
+    times the uniform distribution's ``log n`` (SB3 initialises the action head near zero); for ``Box``, the
+    entropy of the initial Gaussian with its standard deviations ``exp(log_std_init)`` scaled by ``fraction``
+    (a differential entropy can be zero or negative, so a fraction of it would be no floor).
 
     :param policy: the actor-critic
+    :param fraction: in ``(0, 1]``
     :raises ValueError: for other action distributions (squashed or state-dependent Gaussians, multi-discrete)
     """
     distribution = policy.action_dist
     if isinstance(distribution, CategoricalDistribution):
-        return math.log(distribution.action_dim)
+        return fraction * math.log(distribution.action_dim)
     if isinstance(distribution, DiagGaussianDistribution) and not policy.squash_output:
-        return distribution.action_dim * (0.5 * math.log(2.0 * math.pi * math.e) + float(policy.log_std_init))
-    raise ValueError(f"No initial entropy for a {type(distribution).__name__} policy (Categorical and Gaussian only)")
+        log_std = float(policy.log_std_init) + math.log(fraction)
+        return distribution.action_dim * (0.5 * math.log(2.0 * math.pi * math.e) + log_std)
+    raise ValueError(f"No entropy floor for a {type(distribution).__name__} policy (Categorical and Gaussian only)")
 
 
 def log_prob_and_values(policy: ActorCriticPolicy, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:

@@ -61,6 +61,8 @@ class CoverageCallback(BaseCallback):
         self.episode_returns: list[float] = []
         self._total_return = 0.0
         self._running_returns = np.zeros(0)
+        # The observation training ended on (the algorithm's ``_last_obs``), to tell a continued run from a reset.
+        self._obs_at_end: Any = None
 
     @property
     def coverage(self) -> list[float]:
@@ -83,8 +85,9 @@ class CoverageCallback(BaseCallback):
         n_envs = self.training_env.num_envs
         if len(self._running_returns) != n_envs:
             self._running_returns = np.zeros(n_envs)
-        if self.num_timesteps == 0:
-            # SB3 resets the env only for a fresh count; learn(reset_num_timesteps=False) goes on from the last state.
+        # SB3 resets the env at the start of learn unless it goes on from where the last call ended
+        # (reset_num_timesteps=False with the same env): then the start state was counted already.
+        if self.model._last_obs is None or self.model._last_obs is not self._obs_at_end:
             for info in self._reset_infos():
                 self.tracker.observe_reset(info)
 
@@ -129,6 +132,7 @@ class CoverageCallback(BaseCallback):
         return not (self.stop_at_goal and self.tracker.solved)
 
     def _on_training_end(self) -> None:
+        self._obs_at_end = self.model._last_obs
         if self.log_visits_every is not None:
             self.log_visits()
 

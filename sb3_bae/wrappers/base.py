@@ -253,8 +253,10 @@ class BonusModel(ABC):
         """
         Seed a model that was built without a seed and has not seen a transition yet: its networks are built
         again from ``seed`` (``_build_networks``). SB3's algorithms seed their env with their own seed, so
-        ``PPO(..., seed=s)`` on a bonus wrapper makes the bonus repeatable as well. A model built with its own
-        seed, or one that has started learning, is left as it is.
+        ``PPO(..., seed=s)`` on a bonus wrapper makes the bonus repeatable as well, with the networks the same seed
+        would give as the wrapper's own ``seed=s``. A model built with its own seed, or one that has started
+        learning, is left as it is. (SB3 seeds the env again in ``load(..., env=...)``: a wrapper that has seen
+        nothing is then rebuilt, which loses nothing.)
 
         :param seed: the seed, ``None`` for no change
         """
