@@ -717,6 +717,51 @@ def test_deterministic_real_actions_take_the_policys_mode(deterministic):
     assert all(check.matches) if deterministic else not any(check.matches)
 
 
+class ActionRecorder(BaseCallback):
+    def __init__(self) -> None:
+        super().__init__()
+        self.actions: list[int] = []
+
+    def _on_step(self) -> bool:
+        self.actions.append(int(self.locals["actions"][0]))
+        return True
+
+
+def _real_actions_of(temperature: float, bias: float) -> list[int]:
+    """The real actions after the warm-up of a policy that prefers action 1 (by ``bias`` in its logits)."""
+    env = gym.make("CartPole-v1")
+    dynamics = ScriptedDynamics(env.observation_space, env.action_space, value=0.5)
+    settings = {**TINY, "learning_rate": 0.0}  # the planning updates leave the policy as it is built
+    model = BAEPPO("MlpPolicy", env, dynamics=dynamics, real_action_temperature=temperature, seed=0, **settings)
+    with th.no_grad():
+        model.policy.action_net.weight.zero_()
+        model.policy.action_net.bias.copy_(th.tensor([0.0, bias]))
+    recorder = ActionRecorder()
+    model.learn(TINY["learning_starts"] + 200, callback=recorder)
+    return recorder.actions[TINY["learning_starts"] :]
+
+
+def test_real_action_temperature_sharpens_the_real_steps():
+    # p(1) = sigmoid(1) = 0.73 at temperature 1, sigmoid(4) = 0.98 at 0.25, and always 1 at 0.
+    shares = {t: np.mean(_real_actions_of(t, bias=1.0)) for t in (1.0, 0.25, 0.0)}
+    assert 0.6 < shares[1.0] < 0.85
+    assert shares[0.25] > 0.93
+    assert shares[0.0] == 1.0
+
+
+@pytest.mark.parametrize("temperature", [-0.1, 1.5, "cold", float("nan"), True])
+def test_real_action_temperature_must_be_in_the_unit_interval(temperature):
+    with pytest.raises(ValueError, match="real_action_temperature"):
+        BAEPPO("MlpPolicy", "CartPole-v1", real_action_temperature=temperature, **TINY)
+
+
+def test_real_action_temperature_and_the_mode_are_one_choice():
+    with pytest.raises(ValueError, match="deterministic_real_actions"):
+        BAEPPO("MlpPolicy", "CartPole-v1", deterministic_real_actions=True, real_action_temperature=0.5, **TINY)
+    with pytest.raises(ValueError, match="real_action_temperature"):
+        BAEPPO("MlpPolicy", "Pendulum-v1", use_sde=True, real_action_temperature=0.5, **TINY)
+
+
 def test_imagined_starts_from_visited_states():
     env = gym.make("Pendulum-v1")
     dynamics = ScriptedDynamics(env.observation_space, env.action_space)

@@ -9,7 +9,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from torch import nn
 
 from sb3_bae import BAEPPO
-from sb3_bae.bae.policies import BoundedMean, MlpPolicy, log_prob_and_values, sample_actions
+from sb3_bae.bae.policies import BoundedMean, MlpPolicy, log_prob_and_values, sample_actions, tempered_actions
 
 
 def _policy(action_space: spaces.Space, **kwargs) -> MlpPolicy:
@@ -106,3 +106,41 @@ def test_bounded_mean_survives_save_and_load(tmp_path) -> None:
     # SB3's policy class is still accepted and keeps SB3's unbounded mean
     plain = BAEPPO(ActorCriticPolicy, gym.make("Pendulum-v1"), learning_starts=4, n_steps=8, batch_size=8, seed=0)
     assert isinstance(plain.policy.action_net, nn.Linear)
+
+
+def _policy(env_id: str, **policy_kwargs) -> ActorCriticPolicy:
+    return BAEPPO("MlpPolicy", env_id, policy_kwargs=policy_kwargs, learning_starts=0, seed=0).policy
+
+
+def test_tempered_categorical_is_the_powered_probabilities() -> None:
+    policy = _policy("CartPole-v1")
+    with th.no_grad():
+        policy.action_net.bias.copy_(th.tensor([0.0, 1.0]))  # p(right) about 0.73 wherever the features are
+        obs = th.zeros(1, 4).expand(40_000, -1)
+        probs = policy.get_distribution(obs[:1]).distribution.probs[0]
+        th.manual_seed(0)
+        for temperature in (1.0, 0.5, 0.25):
+            expected = probs ** (1 / temperature) / (probs ** (1 / temperature)).sum()
+            frequency = tempered_actions(policy, obs, temperature).float().mean()
+            # 40,000 draws: the standard error of a frequency is at most 0.0025.
+            assert abs(float(frequency) - float(expected[1])) < 0.01
+        assert th.equal(tempered_actions(policy, obs[:8], 0.0), th.ones(8, dtype=th.long))
+
+
+def test_tempered_gaussian_scales_the_standard_deviations() -> None:
+    policy = _policy("Pendulum-v1", log_std_init=-1.0)
+    obs = th.zeros(20_000, 3)
+    with th.no_grad():
+        mean = policy.get_distribution(obs[:1]).distribution.mean[0]
+        th.manual_seed(0)
+        for temperature in (1.0, 0.3):
+            actions = tempered_actions(policy, obs, temperature)
+            assert float(actions.mean()) == pytest.approx(float(mean), abs=0.01)
+            assert float(actions.std()) == pytest.approx(temperature * np.exp(-1.0), rel=0.03)
+        th.testing.assert_close(tempered_actions(policy, obs[:4], 0.0), mean.expand(4, -1))
+
+
+def test_temperature_needs_a_distribution_it_can_scale() -> None:
+    policy = BAEPPO("MlpPolicy", "Pendulum-v1", use_sde=True, learning_starts=0).policy
+    with pytest.raises(ValueError, match="temperature"):
+        tempered_actions(policy, th.zeros(2, 3), 0.5)

@@ -20,7 +20,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 from torch.nn import functional as F
 
 from sb3_bae.bae.imagination import ImaginationStats, ImaginedRewardFn, TerminationFn, imagine, spread_states
-from sb3_bae.bae.policies import MlpPolicy, entropy_floor, log_prob_and_values, to_env_actions
+from sb3_bae.bae.policies import MlpPolicy, check_scalable, entropy_floor, log_prob_and_values, tempered_actions, to_env_actions
 from sb3_bae.bae.reward_model import RewardModel
 from sb3_bae.common.info_keys import EXTRINSIC_REWARD, TERMINAL_OBSERVATION, TIME_LIMIT_TRUNCATED
 from sb3_bae.common.optim import adam_kwargs
@@ -123,6 +123,10 @@ class BAEPPO(PPO):
     :param deterministic_real_actions: after the warm-up, take the policy's mode on the real env instead of a
         sample (Algorithm 1 samples); with ``planning_ent_coef`` the imagined policy stays random while the
         real agent follows its plan
+    :param real_action_temperature: after the warm-up, the real agent samples from the policy at this temperature
+        (``sb3_bae.bae.policies.tempered_actions``: discrete probabilities raised to ``1 / temperature``, Gaussian
+        standard deviations scaled by it): 1 is Algorithm 1's sample, 0 the mode (as ``deterministic_real_actions``).
+        Below 1 the real agent is sharper than the planner, whose randomness ``planning_min_entropy`` may keep up
     :param real_update: also run SB3's own PPO update (``train/*`` logs) on each real rollout of ``n_steps``
         steps, with the env's rewards: for tasks whose reward the agent should also learn to collect, on top of
         the planned exploration. Off in the paper
@@ -209,6 +213,7 @@ class BAEPPO(PPO):
         imagined_start_fraction: float = 0.0,
         imagined_start_sampling: Literal["uniform", "spread"] = "uniform",
         deterministic_real_actions: bool = False,
+        real_action_temperature: float = 1.0,
         real_update: bool = False,
         imagined_obs_margin: float = 0.5,
         imagined_out_of_bounds: Literal["clip", "stay"] = "clip",
@@ -274,7 +279,13 @@ class BAEPPO(PPO):
             imagined_stop_gain=imagined_stop_gain,
             imagined_support_radius=imagined_support_radius,
             planning_min_entropy=planning_min_entropy,
+            real_action_temperature=real_action_temperature,
         )
+        if deterministic_real_actions and real_action_temperature != 1:
+            raise ValueError(
+                "deterministic_real_actions=True takes the mode (temperature 0); leave real_action_temperature at 1 "
+                f"or set it instead, got {real_action_temperature!r}"
+            )
         if not (callable(extrinsic_reward) or extrinsic_reward in ("none", "learned")):
             raise ValueError(f"extrinsic_reward must be 'none', 'learned' or a callable, got {extrinsic_reward!r}")
         if termination_fn is not None and not callable(termination_fn):
@@ -320,6 +331,7 @@ class BAEPPO(PPO):
         self.imagined_start_fraction = float(imagined_start_fraction)
         self.imagined_start_sampling = imagined_start_sampling
         self.deterministic_real_actions = bool(deterministic_real_actions)
+        self.real_action_temperature = float(real_action_temperature)
         self.real_update = real_update
         self.imagined_obs_margin = float(imagined_obs_margin)
         self.imagined_out_of_bounds = imagined_out_of_bounds
@@ -358,6 +370,8 @@ class BAEPPO(PPO):
         super()._setup_model()
         if self.planning_min_entropy is not None:
             entropy_floor(self.policy, self.planning_min_entropy)  # a ValueError now for a distribution it cannot scale
+        if self.real_action_temperature != 1:
+            check_scalable(self.policy, "real_action_temperature")
         if isinstance(self.dynamics_name_or_model, DynamicsModel):
             self.dynamics = self.dynamics_name_or_model
             if (self.dynamics.obs_dim, self.dynamics.action_space) != (self.observation_space.shape[0], self.action_space):  # type: ignore[index]
@@ -674,7 +688,11 @@ class BAEPPO(PPO):
 
     def _real_actions(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """``(actions, values, log_probs)`` of the next real step: the policy's, or uniform during the warm-up."""
-        actions, values, log_probs = self.policy(obs, deterministic=self.deterministic_real_actions)
+        if self.real_action_temperature == 1 or self._warming_up():
+            actions, values, log_probs = self.policy(obs, deterministic=self.deterministic_real_actions)
+        else:
+            actions = tempered_actions(self.policy, obs, self.real_action_temperature)
+            values, log_probs, _ = self.policy.evaluate_actions(obs, actions)
         if self._warming_up():
             random_actions = np.array([self.action_space.sample() for _ in range(self.n_envs)])
             if isinstance(self.action_space, spaces.Box) and self.policy.squash_output:
@@ -914,6 +932,13 @@ def _check_arguments(**arguments: Any) -> None:
         raise ValueError(f"planning_ent_coef must be >= 0, got {arguments['planning_ent_coef']}")
     if arguments["imagined_reward_bound"] <= 0:
         raise ValueError(f"imagined_reward_bound must be > 0, got {arguments['imagined_reward_bound']}")
+    temperature = arguments["real_action_temperature"]
+    if (
+        isinstance(temperature, (bool, np.bool_))
+        or not isinstance(temperature, (int, float, np.number))
+        or not 0 <= float(temperature) <= 1
+    ):
+        raise ValueError(f"real_action_temperature must be a number in [0, 1], got {temperature!r}")
     floor = arguments["planning_min_entropy"]
     if floor is not None and (
         isinstance(floor, (bool, np.bool_)) or not isinstance(floor, (int, float, np.number)) or not 0 < float(floor) <= 1

@@ -26,9 +26,11 @@ __all__ = [
     "BoundedMean",
     "MlpPolicy",
     "action_bounds",
+    "check_scalable",
     "entropy_floor",
     "log_prob_and_values",
     "sample_actions",
+    "tempered_actions",
     "to_env_actions",
 ]
 
@@ -148,6 +150,18 @@ def sample_actions(policy: ActorCriticPolicy, obs: th.Tensor) -> th.Tensor:
     return output + policy.log_std.exp() * th.randn_like(output)
 
 
+def check_scalable(policy: ActorCriticPolicy, what: str) -> None:
+    """
+    :param what: what would scale the distribution, for the message
+    :raises ValueError: unless the policy's distribution is a categorical or an unsquashed diagonal Gaussian, the
+        two whose randomness ``entropy_floor`` and ``tempered_actions`` know how to scale
+    """
+    distribution = policy.action_dist
+    gaussian = isinstance(distribution, DiagGaussianDistribution) and not policy.squash_output
+    if not (gaussian or isinstance(distribution, CategoricalDistribution)):
+        raise ValueError(f"No {what} for a {type(distribution).__name__} policy (Categorical and Gaussian only)")
+
+
 def entropy_floor(policy: ActorCriticPolicy, fraction: float) -> float:
     """
     An entropy in nats that keeps ``fraction`` of the untrained policy's randomness: for ``Discrete``, ``fraction``
@@ -159,13 +173,36 @@ def entropy_floor(policy: ActorCriticPolicy, fraction: float) -> float:
     :param fraction: in ``(0, 1]``
     :raises ValueError: for other action distributions (squashed or state-dependent Gaussians, multi-discrete)
     """
+    check_scalable(policy, "entropy floor")
     distribution = policy.action_dist
     if isinstance(distribution, CategoricalDistribution):
         return fraction * math.log(distribution.action_dim)
-    if isinstance(distribution, DiagGaussianDistribution) and not policy.squash_output:
-        log_std = float(policy.log_std_init) + math.log(fraction)
-        return distribution.action_dim * (0.5 * math.log(2.0 * math.pi * math.e) + log_std)
-    raise ValueError(f"No entropy floor for a {type(distribution).__name__} policy (Categorical and Gaussian only)")
+    log_std = float(policy.log_std_init) + math.log(fraction)
+    return distribution.action_dim * (0.5 * math.log(2.0 * math.pi * math.e) + log_std)
+
+
+def tempered_actions(policy: ActorCriticPolicy, obs: th.Tensor, temperature: float) -> th.Tensor:
+    """
+    Actions drawn from the policy at a temperature: for ``Discrete``, from the probabilities raised to the power
+    ``1 / temperature`` and renormalised (its logits divided by the temperature); for a Gaussian, with its standard
+    deviations scaled by the temperature. 1 is the policy itself, 0 its mode, and values in between are sharper
+    than the policy without being deterministic.
+
+    :param policy: the actor-critic
+    :param obs: ``(batch, obs_dim)``
+    :param temperature: ``>= 0``
+    :return: ``(batch,)`` integers for ``Discrete``, ``(batch, act_dim)`` for ``Box``, in policy units
+    :raises ValueError: for other action distributions (squashed or state-dependent Gaussians, multi-discrete)
+    """
+    check_scalable(policy, "temperature")
+    distribution = policy.get_distribution(obs)
+    if temperature == 0:
+        return distribution.mode()
+    if isinstance(distribution, CategoricalDistribution):
+        logits = distribution.distribution.logits
+        return th.distributions.Categorical(logits=logits / temperature).sample()
+    normal = distribution.distribution
+    return normal.mean + temperature * normal.stddev * th.randn_like(normal.mean)
 
 
 def log_prob_and_values(policy: ActorCriticPolicy, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
