@@ -20,7 +20,14 @@ from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 from torch.nn import functional as F
 
 from sb3_bae.bae.imagination import ImaginationStats, ImaginedRewardFn, TerminationFn, imagine, spread_states
-from sb3_bae.bae.policies import MlpPolicy, check_scalable, entropy_floor, log_prob_and_values, tempered_actions, to_env_actions
+from sb3_bae.bae.policies import (
+    MlpPolicy,
+    check_scalable,
+    entropy_floor,
+    log_prob_and_values,
+    tempered_actions,
+    to_env_actions,
+)
 from sb3_bae.bae.reward_model import RewardModel
 from sb3_bae.common.info_keys import EXTRINSIC_REWARD, TERMINAL_OBSERVATION, TIME_LIMIT_TRUNCATED
 from sb3_bae.common.optim import adam_kwargs
