@@ -108,12 +108,12 @@ def test_bounded_mean_survives_save_and_load(tmp_path) -> None:
     assert isinstance(plain.policy.action_net, nn.Linear)
 
 
-def _policy(env_id: str, **policy_kwargs) -> ActorCriticPolicy:
+def _model_policy(env_id: str, **policy_kwargs) -> ActorCriticPolicy:
     return BAEPPO("MlpPolicy", env_id, policy_kwargs=policy_kwargs, learning_starts=0, seed=0).policy
 
 
 def test_tempered_categorical_is_the_powered_probabilities() -> None:
-    policy = _policy("CartPole-v1")
+    policy = _model_policy("CartPole-v1")
     with th.no_grad():
         policy.action_net.bias.copy_(th.tensor([0.0, 1.0]))  # p(right) about 0.73 wherever the features are
         obs = th.zeros(1, 4).expand(40_000, -1)
@@ -128,7 +128,7 @@ def test_tempered_categorical_is_the_powered_probabilities() -> None:
 
 
 def test_tempered_gaussian_scales_the_standard_deviations() -> None:
-    policy = _policy("Pendulum-v1", log_std_init=-1.0)
+    policy = _model_policy("Pendulum-v1", log_std_init=-1.0)
     obs = th.zeros(20_000, 3)
     with th.no_grad():
         mean = policy.get_distribution(obs[:1]).distribution.mean[0]
@@ -144,3 +144,17 @@ def test_temperature_needs_a_distribution_it_can_scale() -> None:
     policy = BAEPPO("MlpPolicy", "Pendulum-v1", use_sde=True, learning_starts=0).policy
     with pytest.raises(ValueError, match="temperature"):
         tempered_actions(policy, th.zeros(2, 3), 0.5)
+
+
+@pytest.mark.parametrize("temperature", [-0.5, float("nan")])
+def test_temperature_must_be_non_negative(temperature: float) -> None:
+    with pytest.raises(ValueError, match="temperature"):
+        tempered_actions(_model_policy("CartPole-v1"), th.zeros(2, 4), temperature)
+
+
+def test_a_tiny_temperature_is_the_mode() -> None:
+    # Logits divided by 1e-30 overflow; relative to their maximum they give the mode, not NaN.
+    policy = _model_policy("CartPole-v1")
+    with th.no_grad():
+        policy.action_net.bias.copy_(th.tensor([0.0, 1e-3]))
+        assert th.equal(tempered_actions(policy, th.zeros(64, 4), 1e-30), th.ones(64, dtype=th.long))

@@ -133,7 +133,9 @@ class BAEPPO(PPO):
     :param real_action_temperature: after the warm-up, the real agent samples from the policy at this temperature
         (``sb3_bae.bae.policies.tempered_actions``: discrete probabilities raised to ``1 / temperature``, Gaussian
         standard deviations scaled by it): 1 is Algorithm 1's sample, 0 the mode (as ``deterministic_real_actions``).
-        Below 1 the real agent is sharper than the planner, whose randomness ``planning_min_entropy`` may keep up
+        Below 1 the real agent is sharper than the planner, whose randomness ``planning_min_entropy`` may keep up.
+        Like ``deterministic_real_actions`` it acts in ``learn`` only (``predict`` is SB3's), and with
+        ``real_update`` PPO's update takes the tempered actions as the policy's own samples
     :param real_update: also run SB3's own PPO update (``train/*`` logs) on each real rollout of ``n_steps``
         steps, with the env's rewards: for tasks whose reward the agent should also learn to collect, on top of
         the planned exploration. Off in the paper
@@ -290,8 +292,8 @@ class BAEPPO(PPO):
         )
         if deterministic_real_actions and real_action_temperature != 1:
             raise ValueError(
-                "deterministic_real_actions=True takes the mode (temperature 0); leave real_action_temperature at 1 "
-                f"or set it instead, got {real_action_temperature!r}"
+                "Set either deterministic_real_actions=True or real_action_temperature=0 (both take the mode), "
+                f"not both; got real_action_temperature={real_action_temperature!r}"
             )
         if not (callable(extrinsic_reward) or extrinsic_reward in ("none", "learned")):
             raise ValueError(f"extrinsic_reward must be 'none', 'learned' or a callable, got {extrinsic_reward!r}")

@@ -152,14 +152,16 @@ def sample_actions(policy: ActorCriticPolicy, obs: th.Tensor) -> th.Tensor:
 
 def check_scalable(policy: ActorCriticPolicy, what: str) -> None:
     """
+    Refuse a policy whose randomness ``entropy_floor`` and ``tempered_actions`` cannot scale: they know a
+    categorical and an unsquashed diagonal Gaussian (the distributions of the lean path).
+
+    :param policy: the actor-critic
     :param what: what would scale the distribution, for the message
-    :raises ValueError: unless the policy's distribution is a categorical or an unsquashed diagonal Gaussian, the
-        two whose randomness ``entropy_floor`` and ``tempered_actions`` know how to scale
+    :raises ValueError: for other action distributions (squashed or state-dependent Gaussians, multi-discrete)
     """
-    distribution = policy.action_dist
-    gaussian = isinstance(distribution, DiagGaussianDistribution) and not policy.squash_output
-    if not (gaussian or isinstance(distribution, CategoricalDistribution)):
-        raise ValueError(f"No {what} for a {type(distribution).__name__} policy (Categorical and Gaussian only)")
+    if not _has_lean_path(policy):
+        name = type(policy.action_dist).__name__
+        raise ValueError(f"No {what} for a {name} policy (Categorical and Gaussian only)")
 
 
 def entropy_floor(policy: ActorCriticPolicy, fraction: float) -> float:
@@ -195,12 +197,16 @@ def tempered_actions(policy: ActorCriticPolicy, obs: th.Tensor, temperature: flo
     :raises ValueError: for other action distributions (squashed or state-dependent Gaussians, multi-discrete)
     """
     check_scalable(policy, "temperature")
+    if not temperature >= 0:  # NaN included
+        raise ValueError(f"The temperature must be >= 0, got {temperature!r}")
     distribution = policy.get_distribution(obs)
     if temperature == 0:
         return distribution.mode()
     if isinstance(distribution, CategoricalDistribution):
         logits = distribution.distribution.logits
-        return th.distributions.Categorical(logits=logits / temperature).sample()
+        # Relative to the largest logit, so that a tiny temperature gives the mode (0 / T) rather than -inf everywhere.
+        scaled = (logits - logits.amax(dim=-1, keepdim=True)) / temperature
+        return th.distributions.Categorical(logits=scaled).sample()
     normal = distribution.distribution
     return normal.mean + temperature * normal.stddev * th.randn_like(normal.mean)
 
