@@ -42,7 +42,7 @@ def test_softsign_mean_keeps_a_gradient_where_tanh_has_none() -> None:
         layer.zero_grad()
         mean = bounded(latent)
         mean.sum().backward()
-        assert 0.9 < float(mean) <= 1.0  # tanh(20) rounds to 1 in float32
+        assert 0.9 < float(mean.detach()) <= 1.0  # tanh(20) rounds to 1 in float32
         slopes[squash] = float(layer.bias.grad)
     assert slopes["tanh"] < 1e-15  # 1 - tanh(20)^2
     assert slopes["softsign"] == pytest.approx(1 / 21**2, rel=1e-5)
