@@ -755,6 +755,15 @@ def test_real_action_temperature_must_be_in_the_unit_interval(temperature):
         BAEPPO("MlpPolicy", "CartPole-v1", real_action_temperature=temperature, **TINY)
 
 
+def test_load_checks_the_real_action_temperature(tmp_path):
+    model = BAEPPO("MlpPolicy", "CartPole-v1", real_action_temperature=0.5, **TINY)
+    model.save(tmp_path / "model")
+    assert BAEPPO.load(tmp_path / "model").real_action_temperature == 0.5
+    assert BAEPPO.load(tmp_path / "model", real_action_temperature=0.2).real_action_temperature == 0.2
+    with pytest.raises(ValueError, match="real_action_temperature"):
+        BAEPPO.load(tmp_path / "model", real_action_temperature=5.0)
+
+
 def test_real_action_temperature_and_the_mode_are_one_choice():
     with pytest.raises(ValueError, match="deterministic_real_actions"):
         BAEPPO("MlpPolicy", "CartPole-v1", deterministic_real_actions=True, real_action_temperature=0.5, **TINY)

@@ -156,6 +156,35 @@ def test_bad_dimensions_and_ranges_name_the_argument(tmp_path, capsys) -> None:
         PPO("MlpPolicy", make_vec_env(MOUNTAIN_CAR, n_envs=1), n_steps=8, batch_size=8).learn(8, callback=BeliefMapCallback())
 
 
+def test_the_cli_refuses_picture_options_that_do_not_fit_before_the_run(tmp_path, capsys, monkeypatch) -> None:
+    # Every refusal must come before any training: make training itself fail loudly.
+    monkeypatch.setattr(belief_profile, "_learn", lambda *args, **kwargs: pytest.fail("the run started"))
+    out = str(tmp_path)
+    for extra, name in [
+        (["--dims", "5"], "dims"),
+        (["--dims", "0", "--dim-names", "position", "velocity"], "dim_names"),
+        (["--action-names", "left", "right"], "action_names"),
+        (["--dims", "0", "--fixed", "0.0", "0.0", "0.0"], "--fixed"),
+        (["--steps", "60", "--at", "100"], "--at"),
+    ]:
+        with pytest.raises(SystemExit):
+            main(["--env", MOUNTAIN_CAR, "--out", out, *extra])
+        assert name in capsys.readouterr().err
+
+
+def test_fixed_may_give_the_other_dimensions_only() -> None:
+    np.testing.assert_allclose(belief_profile._whole_observation([0.02], [0], 2), [0.0, 0.02], rtol=1e-6)
+    np.testing.assert_allclose(belief_profile._whole_observation([-0.5, 0.02], [0], 2), [-0.5, 0.02], rtol=1e-6)
+    assert belief_profile._whole_observation(None, [0], 2) is None
+
+
+def test_a_step_after_the_run_is_announced() -> None:
+    callback = BeliefMapCallback(at=[6, 50], resolution=2)
+    with pytest.warns(UserWarning, match=r"\[50\] come after the run's last step"):
+        belief_run(MOUNTAIN_CAR, "svgp", steps=6, callback=callback, **TINY)
+    assert [belief.step for belief in callback.maps] == [6]
+
+
 def test_the_unichain_profile_command_is_the_same_command() -> None:
     assert unichain_profile.main is belief_profile.main
     assert unichain_profile.ChainProfileCallback is belief_profile.ChainProfileCallback

@@ -379,6 +379,8 @@ class BAEPPO(PPO):
         super()._setup_model()
         if self.planning_min_entropy is not None:
             entropy_floor(self.policy, self.planning_min_entropy)  # a ValueError now for a distribution it cannot scale
+        # SB3's load sets its kwargs on the instance after __init__ and before this: check the value again here.
+        _check_real_action_temperature(self.real_action_temperature)
         if self.real_action_temperature != 1:
             check_scalable(self.policy, "real_action_temperature")
         if isinstance(self.dynamics_name_or_model, DynamicsModel):
@@ -941,13 +943,7 @@ def _check_arguments(**arguments: Any) -> None:
         raise ValueError(f"planning_ent_coef must be >= 0, got {arguments['planning_ent_coef']}")
     if arguments["imagined_reward_bound"] <= 0:
         raise ValueError(f"imagined_reward_bound must be > 0, got {arguments['imagined_reward_bound']}")
-    temperature = arguments["real_action_temperature"]
-    if (
-        isinstance(temperature, (bool, np.bool_))
-        or not isinstance(temperature, (int, float, np.number))
-        or not 0 <= float(temperature) <= 1
-    ):
-        raise ValueError(f"real_action_temperature must be a number in [0, 1], got {temperature!r}")
+    _check_real_action_temperature(arguments["real_action_temperature"])
     floor = arguments["planning_min_entropy"]
     if floor is not None and (
         isinstance(floor, (bool, np.bool_)) or not isinstance(floor, (int, float, np.number)) or not 0 < float(floor) <= 1
@@ -959,3 +955,13 @@ def _check_arguments(**arguments: Any) -> None:
             not isinstance(value, (int, float, np.number)) or not math.isfinite(float(value)) or value <= 0
         ):
             raise ValueError(f"{name} must be a finite number > 0 or None, got {value!r}")
+
+
+def _check_real_action_temperature(temperature: Any) -> None:
+    """A number in [0, 1]; checked at construction and again when ``BAEPPO.load`` sets it from its kwargs."""
+    if (
+        isinstance(temperature, (bool, np.bool_))
+        or not isinstance(temperature, (int, float, np.number))
+        or not 0 <= float(temperature) <= 1
+    ):
+        raise ValueError(f"real_action_temperature must be a number in [0, 1], got {temperature!r}")

@@ -240,6 +240,34 @@ def _check_dims(dims: Sequence[int], obs_dim: int | None = None) -> tuple[int, .
     return chosen
 
 
+def _check_picture_options(
+    observation_space: spaces.Space,
+    action_space: spaces.Space,
+    dims: Sequence[int],
+    fixed: np.ndarray | None,
+    actions: Sequence[Any] | None,
+    action_names: Sequence[str] | None,
+    dim_names: Sequence[str] | None,
+) -> tuple[int, ...]:
+    """
+    Check a picture's options against the spaces before a run, so that a wrong one fails at once rather than at
+    the first picture.
+
+    :return: the chosen dimensions
+    :raises ValueError: naming the option that does not fit
+    """
+    obs_dim = int(observation_space.shape[0])  # type: ignore[index]
+    chosen = _check_dims(dims, obs_dim)
+    if fixed is not None and np.asarray(fixed).reshape(-1).shape != (obs_dim,):
+        raise ValueError(f"fixed must have the observation's {obs_dim} values, got {np.asarray(fixed).size}")
+    n_actions = len(actions) if actions is not None else len(_default_actions(action_space)[0])
+    if action_names is not None and len(action_names) != n_actions:
+        raise ValueError(f"action_names must name each of the {n_actions} actions, got {list(action_names)}")
+    if dim_names is not None and len(dim_names) != len(chosen):
+        raise ValueError(f"dim_names must name each of the chosen dimensions {list(chosen)}, got {list(dim_names)}")
+    return chosen
+
+
 def _default_actions(action_space: spaces.Space) -> tuple[list[Any], list[str]]:
     """Every action of a Discrete space; the low end, the middle and the high end of a Box."""
     if isinstance(action_space, spaces.Discrete):
@@ -489,12 +517,27 @@ class BeliefMapCallback(BaseCallback):
     def _init_callback(self) -> None:
         if not isinstance(self.model, BAEPPO):
             raise TypeError(f"BeliefMapCallback needs a BAEPPO model, got {type(self.model).__name__}")
-        self.dims = _check_dims(self.dims, int(self.model.observation_space.shape[0]))  # type: ignore[index]
+        self.dims = _check_picture_options(
+            self.model.observation_space,
+            self.model.action_space,
+            self.dims,
+            self.fixed,
+            self.actions,
+            self.action_names,
+            self.dim_names,
+        )
         early = [step for step in self.at or [] if step <= self.model.learning_starts]
         if early:
             warnings.warn(
                 f"BeliefMapCallback: steps {early} are in the warm-up (learning_starts="
                 f"{self.model.learning_starts}), before the first plan, and are skipped"
+            )
+        # SB3's learn sets the run's last step before it initialises the callbacks.
+        late = [step for step in self.at or [] if step > self.model._total_timesteps]
+        if late:
+            warnings.warn(
+                f"BeliefMapCallback: steps {late} come after the run's last step ({self.model._total_timesteps}) "
+                "and are not drawn"
             )
         if self.folder is not None:
             self.folder.mkdir(parents=True, exist_ok=True)
@@ -613,6 +656,21 @@ def belief_run(
     return callback
 
 
+def _whole_observation(fixed: Sequence[float] | None, dims: Sequence[int], obs_dim: int) -> np.ndarray | None:
+    """``--fixed`` as a whole observation: given for the other dimensions only, the chosen ones are filled with 0
+    (the grid sets them)."""
+    if fixed is None or len(fixed) == obs_dim:
+        return None if fixed is None else np.array(fixed, dtype=np.float32)
+    others = [dim for dim in range(obs_dim) if dim not in set(dims)]
+    if len(fixed) != len(others):
+        raise ValueError(
+            f"--fixed takes the values of the other dimensions {others} or a whole observation of {obs_dim}, got {list(fixed)}"
+        )
+    whole = np.zeros(obs_dim, dtype=np.float32)
+    whole[others] = fixed
+    return whole
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     """
     Command-line entry point (see the module docstring).
@@ -638,7 +696,13 @@ def main(argv: Sequence[str] | None = None) -> None:
         "--ranges", type=float, nargs="+", default=None, metavar="LOW HIGH", help="grid range per chosen dimension"
     )
     pictures.add_argument("--resolution", type=int, default=50, help="grid points per chosen dimension")
-    pictures.add_argument("--fixed", type=float, nargs="+", default=None, help="the other dimensions' values")
+    pictures.add_argument(
+        "--fixed",
+        type=float,
+        nargs="+",
+        default=None,
+        help="the other dimensions' values, in order (or a whole observation); default: the current state",
+    )
     pictures.add_argument("--dim-names", nargs="+", default=None, help="axis names of the chosen dimensions")
     pictures.add_argument("--action-names", nargs="+", default=None, help="a name per action")
     pictures.add_argument("--tensorboard-log", default=None, help="TensorBoard folder (images bae/belief)")
@@ -647,9 +711,22 @@ def main(argv: Sequence[str] | None = None) -> None:
         parser.error(f"--ranges takes LOW HIGH per chosen dimension, got {args.ranges}")
     probe = gym.make(args.env)
     chain = isinstance(probe.unwrapped, UnichainEnv)
+    observation_space, action_space = probe.observation_space, probe.action_space
     probe.close()
     if not chain and args.out is None:
         parser.error(f"{args.env} is not a Unichain: give --out to draw pictures")
+    fixed = None
+    if args.out is not None:
+        try:
+            chosen = _check_picture_options(
+                observation_space, action_space, args.dims, None, None, args.action_names, args.dim_names
+            )
+            fixed = _whole_observation(args.fixed, chosen, int(observation_space.shape[0]))  # type: ignore[index]
+        except ValueError as error:
+            parser.error(str(error))
+        late = [step for step in args.at or [] if step > args.steps]
+        if late:
+            parser.error(f"--at {late}: after the run's last step (--steps {args.steps})")
 
     callbacks: list[BaseCallback] = [ChainProfileCallback(args.every, 1, args.stride)] if chain else []
     if args.out is not None:
@@ -660,7 +737,7 @@ def main(argv: Sequence[str] | None = None) -> None:
                 args.dims,
                 None if args.ranges is None else list(zip(args.ranges[::2], args.ranges[1::2])),
                 args.resolution,
-                None if args.fixed is None else np.array(args.fixed),
+                fixed,
                 action_names=args.action_names,
                 dim_names=args.dim_names,
                 folder=args.out,
