@@ -6,6 +6,7 @@ from sb3_bae.experiments.aggregate import (
     aggregate,
     curve_band,
     env_slug,
+    file_groups,
     format_mean_error,
     latest_results,
     main,
@@ -15,7 +16,7 @@ from sb3_bae.experiments.aggregate import (
     pad_curve,
     summarize_group,
 )
-from sb3_bae.experiments.results import RunResult
+from sb3_bae.experiments.results import RunResult, save_results
 
 ENV = "sb3_bae/Unichain-v0"
 
@@ -140,6 +141,23 @@ def test_latest_results():
     other = make_result("random", 1, [0.5])
     kept = latest_results([first, other, second])
     assert [run.final_coverage for run in kept] == [0.9, 0.5]
+
+
+def test_file_groups_keep_files_apart_and_the_last_run_of_a_seed(tmp_path):
+    first = save_results(tmp_path / "a.jsonl", [make_result("random", 1, [0.2]), make_result("random", 0, [0.1])])
+    second = save_results(
+        tmp_path / "b.jsonl",
+        [make_result("random", 0, [0.3]), make_result("random", 0, [0.4]), make_result("bae_svgp", 0, [0.5])],
+    )
+    groups = [
+        (path.name, env, method, [run.final_coverage for run in runs])
+        for path, env, method, runs in file_groups([first, second])
+    ]
+    assert groups == [
+        ("a.jsonl", ENV, "random", [0.1, 0.2]),
+        ("b.jsonl", ENV, "random", [0.4]),
+        ("b.jsonl", ENV, "bae_svgp", [0.5]),
+    ]
 
 
 def test_aggregate_writes_table_and_plots(tmp_path):

@@ -10,11 +10,9 @@ solved seeds, the median steps to the goal over the solved seeds, the mean final
 import argparse
 import json
 import statistics
-from pathlib import Path
 
-from sb3_bae.experiments.aggregate import group_results, latest_results
+from sb3_bae.experiments.aggregate import file_groups
 from sb3_bae.experiments.methods import method_label
-from sb3_bae.experiments.results import load_results
 
 
 def main() -> None:
@@ -23,19 +21,17 @@ def main() -> None:
     args = parser.parse_args()
     print("| file | env | method | setting | seeds | solved | median steps to goal | mean final coverage | failed seeds |")
     print("|---|---|---|---|---|---|---|---|---|")
-    for path in map(Path, args.files):
-        for env_id, methods in group_results(latest_results(load_results(path))).items():
-            for method, runs in methods.items():
-                settings = sorted({json.dumps(run.method_kwargs, sort_keys=True) for run in runs})
-                steps = [run.steps_to_goal for run in runs if run.solved]
-                median = f"{statistics.median(steps):g}" if steps else "-"
-                coverage = statistics.mean(run.final_coverage for run in runs)
-                failed = ", ".join(str(run.seed) for run in runs if not run.solved) or "-"
-                solved = sum(run.solved for run in runs)
-                print(
-                    f"| {path.stem} | {env_id} | {method_label(method)} | `{' / '.join(settings)}` | {len(runs)} "
-                    f"| {solved}/{len(runs)} | {median} | {coverage:.3f} | {failed} |"
-                )
+    for path, env_id, method, runs in file_groups(args.files):
+        settings = sorted({json.dumps(run.method_kwargs, sort_keys=True) for run in runs})
+        steps = [run.steps_to_goal for run in runs if run.solved]
+        median = f"{statistics.median(steps):g}" if steps else "-"
+        coverage = statistics.mean(run.final_coverage for run in runs)
+        failed = ", ".join(str(run.seed) for run in runs if not run.solved) or "-"
+        solved = sum(run.solved for run in runs)
+        print(
+            f"| {path.stem} | {env_id} | {method_label(method)} | `{' / '.join(settings)}` | {len(runs)} "
+            f"| {solved}/{len(runs)} | {median} | {coverage:.3f} | {failed} |"
+        )
 
 
 if __name__ == "__main__":

@@ -15,7 +15,7 @@ import argparse
 import dataclasses
 import os
 import sys
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +30,7 @@ __all__ = [
     "curve_band",
     "draw_env",
     "env_slug",
+    "file_groups",
     "format_mean_error",
     "group_results",
     "latest_results",
@@ -221,6 +222,20 @@ def latest_results(results: Iterable[RunResult]) -> list[RunResult]:
     for result in results:
         latest[(result.env_id, result.method, result.seed)] = result
     return list(latest.values())
+
+
+def file_groups(paths: Iterable[str | os.PathLike]) -> Iterator[tuple[Path, str, str, list[RunResult]]]:
+    """
+    The runs of several results files, one group per file, env and method (the last run of each seed), for tables
+    that set files side by side (``docs/results/screen_table.py``).
+
+    :param paths: ``runs.jsonl`` files
+    :return: ``(path, env id, method, runs sorted by seed)`` in file order, then first-seen order
+    """
+    for path in map(Path, paths):
+        for env_id, methods in group_results(latest_results(load_results(path))).items():
+            for method, runs in methods.items():
+                yield path, env_id, method, runs
 
 
 def markdown_table(results: Iterable[RunResult]) -> str:

@@ -13,11 +13,9 @@ are left out and counted in the table.
 
 import argparse
 import statistics
-from pathlib import Path
 
-from sb3_bae.experiments.aggregate import group_results, latest_results
+from sb3_bae.experiments.aggregate import file_groups
 from sb3_bae.experiments.methods import method_label
-from sb3_bae.experiments.results import load_results
 
 
 def swept_coverage(visits: list[int]) -> float:
@@ -32,19 +30,17 @@ def main() -> None:
     args = parser.parse_args()
     print("| file | method | setting | runs | observed bins (the suite's coverage) | swept bins | runs >= 0.93 swept |")
     print("|---|---|---|---|---|---|---|")
-    for path in map(Path, args.files):
-        for methods in group_results(latest_results(load_results(path))).values():
-            for method, runs in methods.items():
-                runs = [run for run in runs if run.visits and any(run.visits)]
-                if not runs:
-                    continue
-                setting = " / ".join(sorted({str(run.method_kwargs) for run in runs}))
-                swept = [swept_coverage(run.visits) for run in runs]
-                observed = statistics.mean(run.final_coverage for run in runs)
-                print(
-                    f"| {path.stem} | {method_label(method)} | `{setting}` | {len(runs)} | {observed:.3f} "
-                    f"| {statistics.mean(swept):.3f} | {sum(value >= 0.93 for value in swept)} |"
-                )
+    for path, _, method, all_runs in file_groups(args.files):
+        runs = [run for run in all_runs if run.visits and any(run.visits)]
+        if not runs:
+            continue
+        setting = " / ".join(sorted({str(run.method_kwargs) for run in runs}))
+        swept = [swept_coverage(run.visits) for run in runs]
+        observed = statistics.mean(run.final_coverage for run in runs)
+        print(
+            f"| {path.stem} | {method_label(method)} | `{setting}` | {len(runs)} | {observed:.3f} "
+            f"| {statistics.mean(swept):.3f} | {sum(value >= 0.93 for value in swept)} |"
+        )
 
 
 if __name__ == "__main__":
