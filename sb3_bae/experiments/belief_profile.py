@@ -253,6 +253,13 @@ def _check_picture_options(
     Check a picture's options against the spaces before a run, so that a wrong one fails at once rather than at
     the first picture.
 
+    :param observation_space: the env's (flat ``Box``) observation space
+    :param action_space: the env's action space
+    :param dims: one or two state dimensions
+    :param fixed: ``(obs_dim,)`` values of the other dimensions, or None
+    :param actions: the actions to evaluate, None for the defaults
+    :param action_names: one name per action, or None
+    :param dim_names: one name per chosen dimension, or None
     :return: the chosen dimensions
     :raises ValueError: naming the option that does not fit
     """
@@ -323,12 +330,11 @@ def belief_map(
     :return: the map
     """
     obs_dim = int(model.observation_space.shape[0])  # type: ignore[index]
-    dims = _check_dims(dims, obs_dim)
+    dims = _check_picture_options(model.observation_space, model.action_space, dims, fixed, actions, action_names, None)
     state = np.asarray(state, dtype=np.float32).reshape(-1)
+    if state.shape != (obs_dim,):
+        raise ValueError(f"state must have the observation's {obs_dim} values, got {state.shape[0]}")
     fixed = state if fixed is None else np.asarray(fixed, dtype=np.float32).reshape(-1)
-    for name, value in (("state", state), ("fixed", fixed)):
-        if value.shape != (obs_dim,):
-            raise ValueError(f"{name} must have the observation's {obs_dim} values, got {value.shape[0]}")
     if resolution < 2:
         raise ValueError(f"resolution must be at least 2, got {resolution}")
     if ranges is None:
@@ -341,8 +347,6 @@ def belief_map(
         actions, names = default_actions, list(action_names or default_names)
     else:
         names = list(action_names or [str(np.round(action, 2).tolist()) for action in actions])
-    if len(names) != len(actions):
-        raise ValueError(f"action_names must name each of the {len(actions)} actions, got {names}")
 
     belief = BeliefMap(
         step=int(model.num_timesteps),
