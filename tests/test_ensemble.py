@@ -10,7 +10,7 @@ from gymnasium import spaces
 from torch import nn
 
 from sb3_bae.dynamics import make_dynamics
-from sb3_bae.dynamics.ensemble import EnsembleDynamics
+from sb3_bae.dynamics.ensemble import PRIOR_FOURIER_FEATURES, EnsembleDynamics
 from sb3_bae.exploration.information_gain import jensen_renyi_divergence
 
 # A 1-D regression with a gap (paper, Figure 4): the input is the action, the observation is held at zero, so
@@ -408,3 +408,34 @@ def test_prediction_floor_bounds_the_variances_and_the_gain_on_data():
     assert float(far.min()) > float(on_data.mean())  # the floor leaves the disagreement far from the data
     with pytest.raises(ValueError, match="prediction_min_log_var"):
         EnsembleDynamics(OBS_1D, ACT_1D, prediction_min_log_var=math.inf)
+
+
+def test_fourier_prior_is_a_draw_from_the_squared_exponential_kernel():
+    th.manual_seed(0)
+    model = EnsembleDynamics(
+        OBS_2D, spaces.Discrete(3), n_members=400, hidden_sizes=(8,), prior_scale=1.0, prior_function="fourier",
+        prior_lengthscale=0.7,
+    )
+    assert model.n_prior_layers == 0 and model.prior_frequencies.shape == (400, model.input_dim, PRIOR_FOURIER_FEATURES)
+    inputs = th.randn(6, model.input_dim)
+    draws = model.prior_mean(inputs)[..., 0]  # (members, 6): 400 draws of the prior at 6 inputs
+    empirical = draws.T @ draws / draws.shape[0]
+    kernel = th.exp(-th.cdist(inputs, inputs).pow(2) / (2 * 0.7**2))
+    # Closed form: the covariance over members (and features) is the kernel's.
+    assert float((empirical - kernel).abs().max()) < 0.15
+    # The members' disagreement grows with the distance from where they agree.
+    near, far = th.zeros(1, model.input_dim), th.full((1, model.input_dim), 3.0)
+    difference = (model.prior_mean(near) - model.prior_mean(far)).pow(2).mean()
+    assert float(difference) > 1.5  # 2 (1 - k(near, far)), with k nearly 0 at that distance
+
+    # Added to the means like the network prior, fixed by fitting, and saved.
+    prior = model.prior_mean(inputs).clone()
+    rng = np.random.default_rng(0)
+    dataset = model.make_dataset()
+    dataset.add(rng.uniform(-1, 1, (40, 2)), rng.integers(3, size=40), rng.uniform(-1, 1, (40, 2)))
+    model.fit(dataset, 5)
+    th.testing.assert_close(model.prior_mean(inputs), prior)
+    assert {"prior_frequencies", "prior_phases", "prior_amplitudes"} <= set(model.state_dict())
+    for bad in ({"prior_function": "rbf"}, {"prior_lengthscale": 0.0}, {"prior_lengthscale": math.inf}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            EnsembleDynamics(OBS_1D, ACT_1D, prior_scale=1.0, **bad)

@@ -13,7 +13,12 @@ from torch import nn
 from sb3_bae.dynamics.base import DynamicsModel
 from sb3_bae.exploration.information_gain import MIXTURE_INFORMATION_MEASURES, mixture_information
 
-__all__ = ["EnsembleDynamics"]
+__all__ = ["PRIOR_FUNCTIONS", "PRIOR_FOURIER_FEATURES", "EnsembleDynamics"]
+
+PRIOR_FUNCTIONS = ("mlp", "fourier")
+# Random features per member of the "fourier" prior: enough for its covariance to be within a few hundredths
+# of the kernel's, few enough to cost less than a member's hidden layer per imagined step.
+PRIOR_FOURIER_FEATURES = 128
 
 
 class EnsembleDynamics(DynamicsModel):
@@ -76,6 +81,15 @@ class EnsembleDynamics(DynamicsModel):
         share an architecture and data tend to extrapolate alike, and then nothing beyond the data looks worth
         learning. 0: no prior (the paper's ensemble); not saved in the state dict, so a model loaded from one
         must be built with the same scale
+    :param prior_function: the kind of randomised prior function: ``"mlp"``, a random network of the members'
+        shape (Osband et al., 2018); ``"fourier"``, a random Fourier-feature draw from a Gaussian process with a
+        squared-exponential kernel of unit variance and lengthscale ``prior_lengthscale`` (Rahimi and Recht,
+        2007), one per member and output. A random network is close to linear at the scale of the data, so a
+        trained part cancels it near the data and the members still extrapolate alike just past it; a GP draw
+        decorrelates from its values on the data within about one lengthscale, so the members' disagreement
+        rises at the data's edge, as a GP's uncertainty does
+    :param prior_lengthscale: lengthscale of the ``"fourier"`` prior, in the normalised units of the model's
+        inputs (one standard deviation of the data per input)
     """
 
     def __init__(
@@ -98,6 +112,8 @@ class EnsembleDynamics(DynamicsModel):
         variance_floor: str = "learned",
         prior_scale: float = 0.0,
         prediction_min_log_var: float | None = None,
+        prior_function: str = "mlp",
+        prior_lengthscale: float = 1.0,
     ) -> None:
         super().__init__(observation_space, action_space, learning_rate=learning_rate)
         if n_members < 1:
@@ -118,12 +134,18 @@ class EnsembleDynamics(DynamicsModel):
             raise ValueError(f"prediction_min_log_var must be a finite number or None, got {prediction_min_log_var!r}")
         if isinstance(prior_scale, bool) or not isinstance(prior_scale, numbers.Real) or not 0 <= prior_scale < math.inf:
             raise ValueError(f"prior_scale must be a finite number >= 0, got {prior_scale!r}")
+        if prior_function not in PRIOR_FUNCTIONS:
+            raise ValueError(f"prior_function must be one of {PRIOR_FUNCTIONS}, got {prior_function!r}")
+        if not (isinstance(prior_lengthscale, numbers.Real) and 0 < prior_lengthscale < math.inf):
+            raise ValueError(f"prior_lengthscale must be a finite positive number, got {prior_lengthscale!r}")
         self.n_members = n_members
         self.information_measure = information_measure
         self.member_sampling = member_sampling
         self.variance_floor = variance_floor
         self.prediction_min_log_var = None if prediction_min_log_var is None else float(prediction_min_log_var)
         self.prior_scale = float(prior_scale)
+        self.prior_function = prior_function
+        self.prior_lengthscale = float(prior_lengthscale)
         # The member of each imagined trajectory, drawn at the first step of a frozen block (trajectory sampling).
         self._trajectory_members: th.Tensor | None = None
         # ``(weight, bias)`` per layer, read out of the parameter lists once per frozen block (the imagined step).
@@ -144,12 +166,21 @@ class EnsembleDynamics(DynamicsModel):
             self.biases.append(nn.Parameter(bias))
         # The randomised priors are buffers (saved, never trained), drawn only when used so that the default
         # ensemble's initialisation consumes the same random numbers as without the option.
-        self.n_prior_layers = len(sizes) - 1 if prior_scale > 0 else 0
+        self.n_prior_layers = len(sizes) - 1 if prior_scale > 0 and prior_function == "mlp" else 0
         prior_sizes = [self.input_dim, *self.hidden_sizes, self.obs_dim]
         for i, (fan_in, fan_out) in enumerate(itertools.pairwise(prior_sizes[: self.n_prior_layers + 1])):
             weight, bias = self._initial_layer(fan_in, fan_out)
             self.register_buffer(f"prior_weight_{i}", weight)
             self.register_buffer(f"prior_bias_{i}", bias)
+        self.has_fourier_prior = prior_scale > 0 and prior_function == "fourier"
+        if self.has_fourier_prior:
+            # f(x) = sqrt(2 / F) sum_f w_f cos(omega_f . x + b_f), omega ~ N(0, I / l^2), b ~ U[0, 2 pi), w ~ N(0, 1):
+            # E[f(x) f(x')] tends to exp(-|x - x'|^2 / (2 l^2)) as F grows.
+            shape = (self.n_members, self.input_dim, PRIOR_FOURIER_FEATURES)
+            self.register_buffer("prior_frequencies", th.randn(shape) / self.prior_lengthscale)
+            self.register_buffer("prior_phases", 2 * math.pi * th.rand(self.n_members, 1, PRIOR_FOURIER_FEATURES))
+            amplitudes = th.randn(self.n_members, PRIOR_FOURIER_FEATURES, self.obs_dim) * math.sqrt(2 / PRIOR_FOURIER_FEATURES)
+            self.register_buffer("prior_amplitudes", amplitudes)
         self.max_log_var = nn.Parameter(th.full((self.obs_dim,), float(max_log_var)))
         self.min_log_var = nn.Parameter(th.full((self.obs_dim,), float(min_log_var)))
         # log of the members' mean squared training error per output (normalised units); -inf: no floor yet.
@@ -166,7 +197,7 @@ class EnsembleDynamics(DynamicsModel):
         """
         layers = self._frozen_layers or list(zip(self.weights, self.biases))
         mean, raw_log_var = self._members_mlp(inputs, layers).split(self.obs_dim, dim=-1)
-        if self.n_prior_layers:
+        if self.n_prior_layers or self.has_fourier_prior:
             mean = mean + self.prior_scale * self.prior_mean(inputs)
         # Soft clamp between the learned bounds (PETS, appendix A.1): smooth, so gradients never vanish. The result
         # lies in [min, max + softplus(min - max)], the excess (e^-(max - min)) being negligible.
@@ -181,6 +212,9 @@ class EnsembleDynamics(DynamicsModel):
         :param inputs: normalised inputs as in ``forward``
         :return: ``(n_members, batch, obs_dim)``
         """
+        if self.has_fourier_prior:
+            x = inputs.expand(self.n_members, *inputs.shape) if inputs.dim() == 2 else inputs
+            return th.bmm(th.cos(th.baddbmm(self.prior_phases, x, self.prior_frequencies)), self.prior_amplitudes)
         if not self.n_prior_layers:
             raise RuntimeError("this ensemble has no prior functions (prior_scale=0)")
         layers = [(getattr(self, f"prior_weight_{i}"), getattr(self, f"prior_bias_{i}")) for i in range(self.n_prior_layers)]
