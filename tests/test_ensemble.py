@@ -10,7 +10,7 @@ from gymnasium import spaces
 from torch import nn
 
 from sb3_bae.dynamics import make_dynamics
-from sb3_bae.dynamics.ensemble import PRIOR_FOURIER_FEATURES, EnsembleDynamics
+from sb3_bae.dynamics.ensemble import PRIOR_FOURIER_FEATURES, RESIDUAL_NEIGHBOURS, EnsembleDynamics
 from sb3_bae.exploration.information_gain import jensen_renyi_divergence
 
 # A 1-D regression with a gap (paper, Figure 4): the input is the action, the observation is held at zero, so
@@ -439,3 +439,42 @@ def test_fourier_prior_is_a_draw_from_the_squared_exponential_kernel():
     for bad in ({"prior_function": "rbf"}, {"prior_lengthscale": 0.0}, {"prior_lengthscale": math.inf}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             EnsembleDynamics(OBS_1D, ACT_1D, prior_scale=1.0, **bad)
+
+
+def test_local_residual_floor_is_the_training_error_of_the_nearest_inputs():
+    # Noiseless targets, smooth on one half of the inputs and rough on the other: the members fit the rough half
+    # worse, and the local floor there is higher than on the smooth half.
+    th.manual_seed(0)
+    x = np.linspace(-3.0, 3.0, 80)
+    y = np.where(x < 0, 0.5 * x, np.sin(6 * x))
+    models = {}
+    for floor in ("residual", "local_residual"):
+        th.manual_seed(0)
+        model = EnsembleDynamics(OBS_1D, ACT_1D, n_members=5, learning_rate=1e-2, variance_floor=floor)
+        dataset = model.make_dataset()
+        dataset.add(np.zeros((len(x), 1)), x[:, None], y[:, None])
+        model.fit(dataset, 200)
+        models[floor] = model
+    local = models["local_residual"]
+    assert local._residual_errors.shape == (len(x), 1)
+    inputs, targets = local.normalized_data(dataset)
+    with th.no_grad():
+        means, _ = local(inputs)
+    errors = (targets - means).pow(2).mean(dim=0)
+    th.testing.assert_close(local._residual_errors, errors)
+    # Closed form at one query: the mean error of its RESIDUAL_NEIGHBOURS nearest training inputs.
+    query = inputs[10:11] + 1e-3
+    nearest = (inputs - query).norm(dim=1).argsort()[:RESIDUAL_NEIGHBOURS]
+    th.testing.assert_close(local._local_residual(query), errors[nearest].mean(dim=0, keepdim=True))
+    # Its mean over the data is the global floor's, and it is higher where the fit is worse.
+    th.testing.assert_close(errors.mean(dim=0).log(), models["residual"].residual_log_var)
+    obs, actions = _at(x)
+    _, variances = local.predict_members(obs, actions)
+    floor_env_units = local._local_residual(inputs) * local.target_normalizer.std.pow(2)
+    assert bool((variances >= floor_env_units.unsqueeze(0) * (1 - 1e-5)).all())
+    smooth, rough = x < 0, x > 0
+    assert float(floor_env_units[rough].mean()) > 10 * float(floor_env_units[smooth].mean())
+    # Not saved: a loaded model has no local floor until it is fitted.
+    copy = EnsembleDynamics(OBS_1D, ACT_1D, n_members=5, variance_floor="local_residual")
+    copy.load_state_dict(local.state_dict())
+    assert copy._residual_inputs is None

@@ -13,7 +13,12 @@ from torch import nn
 from sb3_bae.dynamics.base import DynamicsModel
 from sb3_bae.exploration.information_gain import MIXTURE_INFORMATION_MEASURES, mixture_information
 
-__all__ = ["PRIOR_FUNCTIONS", "PRIOR_FOURIER_FEATURES", "EnsembleDynamics"]
+__all__ = ["PRIOR_FOURIER_FEATURES", "PRIOR_FUNCTIONS", "RESIDUAL_NEIGHBOURS", "VARIANCE_FLOORS", "EnsembleDynamics"]
+
+VARIANCE_FLOORS = ("learned", "residual", "local_residual")
+# Training inputs whose error floors a prediction under ``variance_floor="local_residual"``: a few, so that one
+# badly fitted transition does not set the floor around it alone.
+RESIDUAL_NEIGHBOURS = 5
 
 PRIOR_FUNCTIONS = ("mlp", "fourier")
 # Random features per member of the "fourier" prior: enough for its covariance to be within a few hundredths
@@ -64,7 +69,11 @@ class EnsembleDynamics(DynamicsModel):
     :param variance_floor: the least variance a prediction may carry: ``"learned"``, the learned soft minimum
         only; ``"residual"``, also the members' mean squared error on the training data (per output, set at
         every ``fit``), so that on noiseless dynamics the members' residual fitting error, which more data would
-        not remove, is not read as disagreement (training is unchanged; only predictions are floored)
+        not remove, is not read as disagreement (training is unchanged; only predictions are floored);
+        ``"local_residual"``, the members' mean squared error on the ``RESIDUAL_NEIGHBOURS`` training inputs
+        nearest to the predicted one (normalised units, set at every ``fit``, not saved: a loaded model has no
+        floor until it is fitted), so that a region the members fit worse than the rest (e.g. a rarely taken
+        action) is floored by its own error instead of the data's mean
     :param prediction_min_log_var: a fixed floor on every member's predicted log-variance (normalised units),
         applied to predictions only, on top of ``variance_floor``; ``None``: none. On noiseless dynamics the
         members' learned variances shrink towards ``min_log_var`` and below, and every divergence between them
@@ -128,8 +137,8 @@ class EnsembleDynamics(DynamicsModel):
             raise ValueError(f"information_measure must be one of {MIXTURE_INFORMATION_MEASURES}, got {information_measure!r}")
         if member_sampling not in ("step", "trajectory", "mean"):
             raise ValueError(f"member_sampling must be 'step', 'trajectory' or 'mean', got {member_sampling!r}")
-        if variance_floor not in ("learned", "residual"):
-            raise ValueError(f"variance_floor must be 'learned' or 'residual', got {variance_floor!r}")
+        if variance_floor not in VARIANCE_FLOORS:
+            raise ValueError(f"variance_floor must be one of {VARIANCE_FLOORS}, got {variance_floor!r}")
         if prediction_min_log_var is not None and not math.isfinite(prediction_min_log_var):
             raise ValueError(f"prediction_min_log_var must be a finite number or None, got {prediction_min_log_var!r}")
         if isinstance(prior_scale, bool) or not isinstance(prior_scale, numbers.Real) or not 0 <= prior_scale < math.inf:
@@ -185,6 +194,9 @@ class EnsembleDynamics(DynamicsModel):
         self.min_log_var = nn.Parameter(th.full((self.obs_dim,), float(min_log_var)))
         # log of the members' mean squared training error per output (normalised units); -inf: no floor yet.
         self.register_buffer("residual_log_var", th.full((self.obs_dim,), -math.inf))
+        # "local_residual": the normalised training inputs and the members' mean squared error at each, (N, .).
+        self._residual_inputs: th.Tensor | None = None
+        self._residual_errors: th.Tensor | None = None
         self._build_optimizer()
 
     def forward(self, inputs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
@@ -269,10 +281,14 @@ class EnsembleDynamics(DynamicsModel):
             loss.backward()
             self.optimizer.step()
             total += float(nll.detach()) / self.n_members
-        if self.variance_floor == "residual":
+        if self.variance_floor != "learned":
             with th.no_grad():
                 means, _ = self(inputs)
+            if self.variance_floor == "residual":
                 self.residual_log_var.copy_((targets - means).pow(2).mean(dim=(0, 1)).log())
+            else:
+                self._residual_inputs = inputs.detach().clone()
+                self._residual_errors = (targets - means).pow(2).mean(dim=0)
         return total / max(n_steps, 1)
 
     def _predictive(self, inputs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
@@ -280,9 +296,18 @@ class EnsembleDynamics(DynamicsModel):
         means, log_var = self(inputs)
         if self.variance_floor == "residual":
             log_var = th.maximum(log_var, self.residual_log_var)
+        elif self.variance_floor == "local_residual" and self._residual_inputs is not None:
+            log_var = th.maximum(log_var, self._local_residual(inputs).log())
         if self.prediction_min_log_var is not None:
             log_var = log_var.clamp_min(self.prediction_min_log_var)
         return means, log_var
+
+    def _local_residual(self, inputs: th.Tensor) -> th.Tensor:
+        """The members' mean squared training error near each of ``inputs (batch, input_dim)``, ``(batch, obs_dim)``."""
+        assert self._residual_inputs is not None and self._residual_errors is not None
+        k = min(RESIDUAL_NEIGHBOURS, self._residual_inputs.shape[0])
+        nearest = th.cdist(inputs, self._residual_inputs).topk(k, dim=1, largest=False).indices
+        return self._residual_errors[nearest].mean(dim=1)
 
     def _predict_normalized(self, inputs: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         means, log_var = self._predictive(inputs)
