@@ -470,11 +470,16 @@ def test_local_residual_floor_is_the_training_error_of_the_nearest_inputs():
     th.testing.assert_close(errors.mean(dim=0).log(), models["residual"].residual_log_var)
     obs, actions = _at(x)
     _, variances = local.predict_members(obs, actions)
-    floor_env_units = local._local_residual(inputs) * local.target_normalizer.std.pow(2)
-    assert bool((variances >= floor_env_units.unsqueeze(0) * (1 - 1e-5)).all())
+    local_floor = local._local_residual(inputs)
     smooth, rough = x < 0, x > 0
-    assert float(floor_env_units[rough].mean()) > 10 * float(floor_env_units[smooth].mean())
-    # Not saved: a loaded model has no local floor until it is fitted.
+    assert float(local_floor[rough].mean()) > 10 * float(local_floor[smooth].mean())
+    # The floor is the larger of the data's mean error and the local one.
+    floor = th.maximum(local_floor, local.residual_log_var.exp()) * local.target_normalizer.std.pow(2)
+    assert bool((variances >= floor.unsqueeze(0) * (1 - 1e-5)).all())
+    assert bool((floor[smooth] == local.residual_log_var.exp() * local.target_normalizer.std.pow(2)).any())
+    assert bool((floor[rough] > local.residual_log_var.exp() * local.target_normalizer.std.pow(2)).any())
+    # Not saved: a loaded model has the data's mean floor only until it is fitted.
     copy = EnsembleDynamics(OBS_1D, ACT_1D, n_members=5, variance_floor="local_residual")
     copy.load_state_dict(local.state_dict())
     assert copy._residual_inputs is None
+    th.testing.assert_close(copy.residual_log_var, local.residual_log_var)

@@ -70,10 +70,12 @@ class EnsembleDynamics(DynamicsModel):
         only; ``"residual"``, also the members' mean squared error on the training data (per output, set at
         every ``fit``), so that on noiseless dynamics the members' residual fitting error, which more data would
         not remove, is not read as disagreement (training is unchanged; only predictions are floored);
-        ``"local_residual"``, the members' mean squared error on the ``RESIDUAL_NEIGHBOURS`` training inputs
-        nearest to the predicted one (normalised units, set at every ``fit``, not saved: a loaded model has no
-        floor until it is fitted), so that a region the members fit worse than the rest (e.g. a rarely taken
-        action) is floored by its own error instead of the data's mean
+        ``"local_residual"``, also the members' mean squared error on the ``RESIDUAL_NEIGHBOURS`` training inputs
+        nearest to the predicted one where that is higher (normalised units, set at every ``fit``; not saved, so
+        a loaded model has only the data's mean until it is fitted), so that a region the members fit worse than
+        the rest (e.g. a rarely taken action) is floored by its own error. The data's mean stays the least floor:
+        where the members fit a noiseless region almost exactly, its own error would let a tiny disagreement
+        count for a large gain
     :param prediction_min_log_var: a fixed floor on every member's predicted log-variance (normalised units),
         applied to predictions only, on top of ``variance_floor``; ``None``: none. On noiseless dynamics the
         members' learned variances shrink towards ``min_log_var`` and below, and every divergence between them
@@ -284,9 +286,8 @@ class EnsembleDynamics(DynamicsModel):
         if self.variance_floor != "learned":
             with th.no_grad():
                 means, _ = self(inputs)
-            if self.variance_floor == "residual":
-                self.residual_log_var.copy_((targets - means).pow(2).mean(dim=(0, 1)).log())
-            else:
+            self.residual_log_var.copy_((targets - means).pow(2).mean(dim=(0, 1)).log())
+            if self.variance_floor == "local_residual":
                 self._residual_inputs = inputs.detach().clone()
                 self._residual_errors = (targets - means).pow(2).mean(dim=0)
         return total / max(n_steps, 1)
@@ -294,9 +295,9 @@ class EnsembleDynamics(DynamicsModel):
     def _predictive(self, inputs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """``forward`` with the log-variances raised to ``variance_floor`` and ``prediction_min_log_var`` (not in training)."""
         means, log_var = self(inputs)
-        if self.variance_floor == "residual":
+        if self.variance_floor != "learned":
             log_var = th.maximum(log_var, self.residual_log_var)
-        elif self.variance_floor == "local_residual" and self._residual_inputs is not None:
+        if self.variance_floor == "local_residual" and self._residual_inputs is not None:
             log_var = th.maximum(log_var, self._local_residual(inputs).log())
         if self.prediction_min_log_var is not None:
             log_var = log_var.clamp_min(self.prediction_min_log_var)
