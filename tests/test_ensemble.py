@@ -413,16 +413,25 @@ def test_prediction_floor_bounds_the_variances_and_the_gain_on_data():
 def test_fourier_prior_is_a_draw_from_the_squared_exponential_kernel():
     th.manual_seed(0)
     model = EnsembleDynamics(
-        OBS_2D, spaces.Discrete(3), n_members=400, hidden_sizes=(8,), prior_scale=1.0, prior_function="fourier",
+        OBS_2D, spaces.Discrete(3), n_members=2000, hidden_sizes=(8,), prior_scale=1.0, prior_function="fourier",
         prior_lengthscale=0.7,
     )
-    assert model.n_prior_layers == 0 and model.prior_frequencies.shape == (400, model.input_dim, PRIOR_FOURIER_FEATURES)
+    assert model.n_prior_layers == 0 and model.prior_frequencies.shape == (2000, model.input_dim, PRIOR_FOURIER_FEATURES)
     inputs = th.randn(6, model.input_dim)
-    draws = model.prior_mean(inputs)[..., 0]  # (members, 6): 400 draws of the prior at 6 inputs
+    draws = model.prior_mean(inputs)[..., 0]  # (members, 6): 2000 draws of the prior at 6 inputs
     empirical = draws.T @ draws / draws.shape[0]
-    kernel = th.exp(-th.cdist(inputs, inputs).pow(2) / (2 * 0.7**2))
-    # Closed form: the covariance over members (and features) is the kernel's.
-    assert float((empirical - kernel).abs().max()) < 0.15
+
+    def kernel(lengthscale: float) -> th.Tensor:
+        return th.exp(-th.cdist(inputs, inputs).pow(2) / (2 * lengthscale**2))
+
+    # Closed form: the covariance over members (and features) is the kernel's, and not a neighbouring one's.
+    assert float((empirical - kernel(0.7)).abs().max()) < 0.08
+    assert float((empirical - kernel(0.9)).abs().max()) > 0.1 and float((empirical - kernel(0.5)).abs().max()) > 0.1
+    # The prior is what the forward pass adds to the trained part's means, in and out of a frozen block.
+    plain_means = model._members_mlp(inputs, list(zip(model.weights, model.biases))).split(2, dim=-1)[0]
+    th.testing.assert_close(model(inputs)[0], plain_means + model.prior_mean(inputs))
+    with th.no_grad(), model.frozen():
+        th.testing.assert_close(model(inputs)[0], plain_means + model.prior_mean(inputs))
     # The members' disagreement grows with the distance from where they agree.
     near, far = th.zeros(1, model.input_dim), th.full((1, model.input_dim), 3.0)
     difference = (model.prior_mean(near) - model.prior_mean(far)).pow(2).mean()
@@ -436,9 +445,11 @@ def test_fourier_prior_is_a_draw_from_the_squared_exponential_kernel():
     model.fit(dataset, 5)
     th.testing.assert_close(model.prior_mean(inputs), prior)
     assert {"prior_frequencies", "prior_phases", "prior_amplitudes"} <= set(model.state_dict())
-    for bad in ({"prior_function": "rbf"}, {"prior_lengthscale": 0.0}, {"prior_lengthscale": math.inf}):
+    for bad in ({"prior_function": "rbf"}, {"prior_lengthscale": 0.0}, {"prior_lengthscale": math.inf}, {"prior_lengthscale": True}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             EnsembleDynamics(OBS_1D, ACT_1D, prior_scale=1.0, **bad)
+    with pytest.raises(ValueError, match="needs prior_scale > 0"):
+        EnsembleDynamics(OBS_1D, ACT_1D, prior_function="fourier")
 
 
 def test_local_residual_floor_is_the_training_error_of_the_nearest_inputs():
@@ -481,5 +492,9 @@ def test_local_residual_floor_is_the_training_error_of_the_nearest_inputs():
     # Not saved: a loaded model has the data's mean floor only until it is fitted.
     copy = EnsembleDynamics(OBS_1D, ACT_1D, n_members=5, variance_floor="local_residual")
     copy.load_state_dict(local.state_dict())
-    assert copy._residual_inputs is None
+    assert copy._residual_inputs is None and "_residual_inputs" not in local.state_dict()
     th.testing.assert_close(copy.residual_log_var, local.residual_log_var)
+    # The stored data follow the model's dtype (and device).
+    local.double()
+    assert local._residual_inputs.dtype == th.float64
+    local.predict_members(obs.double(), actions.double())

@@ -85,7 +85,7 @@ class EnsembleDynamics(DynamicsModel):
         at -4 (docs/results/chain_screens/README.md): worse on Unichain100-v0 (1/8 against 4/8), since it mutes
         the disagreement beyond the frontier as well
     :param prior_scale: weight of each member's randomised prior function (Osband et al., 2018): a fixed MLP of
-        the members' shape, drawn at construction and never trained, whose output times ``prior_scale`` is added
+        the members' shape (or a GP draw, see ``prior_function``), drawn at construction and never trained, whose output times ``prior_scale`` is added
         to the member's mean (both in the normalised units of the model's inputs and targets, which every
         ``fit`` resets from the data). The trained part learns the data minus its prior, so on the data the
         members agree as before, while away from it they differ as random networks do: trained networks that
@@ -95,12 +95,13 @@ class EnsembleDynamics(DynamicsModel):
     :param prior_function: the kind of randomised prior function: ``"mlp"``, a random network of the members'
         shape (Osband et al., 2018); ``"fourier"``, a random Fourier-feature draw from a Gaussian process with a
         squared-exponential kernel of unit variance and lengthscale ``prior_lengthscale`` (Rahimi and Recht,
-        2007), one per member and output. A random network is close to linear at the scale of the data, so a
+        2007), one per member (its outputs share the frequencies and phases, each with its own weights). A random network is close to linear at the scale of the data, so a
         trained part cancels it near the data and the members still extrapolate alike just past it; a GP draw
         decorrelates from its values on the data within about one lengthscale, so the members' disagreement
         rises at the data's edge, as a GP's uncertainty does
     :param prior_lengthscale: lengthscale of the ``"fourier"`` prior, in the normalised units of the model's
-        inputs (one standard deviation of the data per input)
+        inputs (one standard deviation of the data per observation dimension and continuous action dimension; the
+        one-hot codes of discrete actions are not normalised, so two actions lie sqrt(2) apart); unused by ``"mlp"``
     """
 
     def __init__(
@@ -147,8 +148,10 @@ class EnsembleDynamics(DynamicsModel):
             raise ValueError(f"prior_scale must be a finite number >= 0, got {prior_scale!r}")
         if prior_function not in PRIOR_FUNCTIONS:
             raise ValueError(f"prior_function must be one of {PRIOR_FUNCTIONS}, got {prior_function!r}")
-        if not (isinstance(prior_lengthscale, numbers.Real) and 0 < prior_lengthscale < math.inf):
+        if isinstance(prior_lengthscale, bool) or not (isinstance(prior_lengthscale, numbers.Real) and 0 < prior_lengthscale < math.inf):
             raise ValueError(f"prior_lengthscale must be a finite positive number, got {prior_lengthscale!r}")
+        if prior_function != "mlp" and prior_scale == 0:
+            raise ValueError(f"prior_function={prior_function!r} needs prior_scale > 0 (0: no prior at all)")
         self.n_members = n_members
         self.information_measure = information_measure
         self.member_sampling = member_sampling
@@ -196,9 +199,12 @@ class EnsembleDynamics(DynamicsModel):
         self.min_log_var = nn.Parameter(th.full((self.obs_dim,), float(min_log_var)))
         # log of the members' mean squared training error per output (normalised units); -inf: no floor yet.
         self.register_buffer("residual_log_var", th.full((self.obs_dim,), -math.inf))
-        # "local_residual": the normalised training inputs and the members' mean squared error at each, (N, .).
-        self._residual_inputs: th.Tensor | None = None
-        self._residual_errors: th.Tensor | None = None
+        # "local_residual": the normalised training inputs and the members' mean squared error at each, (N, .);
+        # buffers so that they follow the model's device and dtype, not saved since every fit sets them.
+        self._residual_inputs: th.Tensor | None
+        self._residual_errors: th.Tensor | None
+        self.register_buffer("_residual_inputs", None, persistent=False)
+        self.register_buffer("_residual_errors", None, persistent=False)
         self._build_optimizer()
 
     def forward(self, inputs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
@@ -306,6 +312,8 @@ class EnsembleDynamics(DynamicsModel):
     def _local_residual(self, inputs: th.Tensor) -> th.Tensor:
         """The members' mean squared training error near each of ``inputs (batch, input_dim)``, ``(batch, obs_dim)``."""
         assert self._residual_inputs is not None and self._residual_errors is not None
+        if inputs.dim() != 2:
+            raise ValueError(f"the local residual floor needs inputs of shape (batch, input_dim), got {tuple(inputs.shape)}")
         k = min(RESIDUAL_NEIGHBOURS, self._residual_inputs.shape[0])
         nearest = th.cdist(inputs, self._residual_inputs).topk(k, dim=1, largest=False).indices
         return self._residual_errors[nearest].mean(dim=1)
