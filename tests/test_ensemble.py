@@ -413,7 +413,12 @@ def test_prediction_floor_bounds_the_variances_and_the_gain_on_data():
 def test_fourier_prior_is_a_draw_from_the_squared_exponential_kernel():
     th.manual_seed(0)
     model = EnsembleDynamics(
-        OBS_2D, spaces.Discrete(3), n_members=2000, hidden_sizes=(8,), prior_scale=1.0, prior_function="fourier",
+        OBS_2D,
+        spaces.Discrete(3),
+        n_members=2000,
+        hidden_sizes=(8,),
+        prior_scale=1.0,
+        prior_function="fourier",
         prior_lengthscale=0.7,
     )
     assert model.n_prior_layers == 0 and model.prior_frequencies.shape == (2000, model.input_dim, PRIOR_FOURIER_FEATURES)
@@ -445,7 +450,9 @@ def test_fourier_prior_is_a_draw_from_the_squared_exponential_kernel():
     model.fit(dataset, 5)
     th.testing.assert_close(model.prior_mean(inputs), prior)
     assert {"prior_frequencies", "prior_phases", "prior_amplitudes"} <= set(model.state_dict())
-    for bad in ({"prior_function": "rbf"}, {"prior_lengthscale": 0.0}, {"prior_lengthscale": math.inf}, {"prior_lengthscale": True}):
+    lengthscales = ({"prior_lengthscale": 0.0}, {"prior_lengthscale": math.inf}, {"prior_lengthscale": True})
+    bad_arguments = ({"prior_function": "rbf"}, *lengthscales)
+    for bad in bad_arguments:
         with pytest.raises(ValueError, match=next(iter(bad))):
             EnsembleDynamics(OBS_1D, ACT_1D, prior_scale=1.0, **bad)
     with pytest.raises(ValueError, match="needs prior_scale > 0"):

@@ -21,8 +21,8 @@ VARIANCE_FLOORS = ("learned", "residual", "local_residual")
 RESIDUAL_NEIGHBOURS = 5
 
 PRIOR_FUNCTIONS = ("mlp", "fourier")
-# Random features per member of the "fourier" prior: enough for its covariance to be within a few hundredths
-# of the kernel's, few enough to cost less than a member's hidden layer per imagined step.
+# Random features per member of the "fourier" prior. The prior's covariance is the kernel's for any number of
+# them; more make each draw closer to a Gaussian process sample, fewer cost less per imagined step.
 PRIOR_FOURIER_FEATURES = 128
 
 
@@ -84,21 +84,21 @@ class EnsembleDynamics(DynamicsModel):
         floor that the fit cannot move sets how small a difference counts. Screened with the pairwise-KL estimate
         at -4 (docs/results/chain_screens/README.md): worse on Unichain100-v0 (1/8 against 4/8), since it mutes
         the disagreement beyond the frontier as well
-    :param prior_scale: weight of each member's randomised prior function (Osband et al., 2018): a fixed MLP of
-        the members' shape (or a GP draw, see ``prior_function``), drawn at construction and never trained, whose output times ``prior_scale`` is added
-        to the member's mean (both in the normalised units of the model's inputs and targets, which every
-        ``fit`` resets from the data). The trained part learns the data minus its prior, so on the data the
-        members agree as before, while away from it they differ as random networks do: trained networks that
-        share an architecture and data tend to extrapolate alike, and then nothing beyond the data looks worth
-        learning. 0: no prior (the paper's ensemble); not saved in the state dict, so a model loaded from one
-        must be built with the same scale
-    :param prior_function: the kind of randomised prior function: ``"mlp"``, a random network of the members'
-        shape (Osband et al., 2018); ``"fourier"``, a random Fourier-feature draw from a Gaussian process with a
-        squared-exponential kernel of unit variance and lengthscale ``prior_lengthscale`` (Rahimi and Recht,
-        2007), one per member (its outputs share the frequencies and phases, each with its own weights). A random network is close to linear at the scale of the data, so a
-        trained part cancels it near the data and the members still extrapolate alike just past it; a GP draw
-        decorrelates from its values on the data within about one lengthscale, so the members' disagreement
-        rises at the data's edge, as a GP's uncertainty does
+    :param prior_scale: weight of each member's randomised prior function (Osband et al., 2018): a fixed MLP of the
+        members' shape (or a GP draw, see ``prior_function``), drawn at construction and never trained, whose output
+        times ``prior_scale`` is added to the member's mean (both in the normalised units of the model's inputs and
+        targets, which every ``fit`` resets from the data). The trained part learns the data minus its prior, so on
+        the data the members agree as before, while away from it they differ as random networks do: trained networks
+        that share an architecture and data tend to extrapolate alike, and then nothing beyond the data looks worth
+        learning. 0: no prior (the paper's ensemble); not saved in the state dict, so a model loaded from one must
+        be built with the same scale
+    :param prior_function: the kind of randomised prior function: ``"mlp"``, a random network of the members' shape
+        (Osband et al., 2018); ``"fourier"``, a random Fourier-feature draw from a Gaussian process with a squared-
+        exponential kernel of unit variance and lengthscale ``prior_lengthscale`` (Rahimi and Recht, 2007), one per
+        member (its outputs share the frequencies and phases, each with its own weights). A random network is close
+        to linear at the scale of the data, so a trained part cancels it near the data and the members still
+        extrapolate alike just past it; a GP draw decorrelates from its values on the data within about one
+        lengthscale, so the members' disagreement rises at the data's edge, as a GP's uncertainty does
     :param prior_lengthscale: lengthscale of the ``"fourier"`` prior, in the normalised units of the model's
         inputs (one standard deviation of the data per observation dimension and continuous action dimension; the
         one-hot codes of discrete actions are not normalised, so two actions lie sqrt(2) apart); unused by ``"mlp"``
@@ -148,7 +148,8 @@ class EnsembleDynamics(DynamicsModel):
             raise ValueError(f"prior_scale must be a finite number >= 0, got {prior_scale!r}")
         if prior_function not in PRIOR_FUNCTIONS:
             raise ValueError(f"prior_function must be one of {PRIOR_FUNCTIONS}, got {prior_function!r}")
-        if isinstance(prior_lengthscale, bool) or not (isinstance(prior_lengthscale, numbers.Real) and 0 < prior_lengthscale < math.inf):
+        lengthscale_ok = isinstance(prior_lengthscale, numbers.Real) and 0 < prior_lengthscale < math.inf
+        if isinstance(prior_lengthscale, bool) or not lengthscale_ok:
             raise ValueError(f"prior_lengthscale must be a finite positive number, got {prior_lengthscale!r}")
         if prior_function != "mlp" and prior_scale == 0:
             raise ValueError(f"prior_function={prior_function!r} needs prior_scale > 0 (0: no prior at all)")
@@ -292,10 +293,10 @@ class EnsembleDynamics(DynamicsModel):
         if self.variance_floor != "learned":
             with th.no_grad():
                 means, _ = self(inputs)
-            self.residual_log_var.copy_((targets - means).pow(2).mean(dim=(0, 1)).log())
-            if self.variance_floor == "local_residual":
-                self._residual_inputs = inputs.detach().clone()
-                self._residual_errors = (targets - means).pow(2).mean(dim=0)
+                self.residual_log_var.copy_((targets - means).pow(2).mean(dim=(0, 1)).log())
+                if self.variance_floor == "local_residual":
+                    self._residual_inputs = inputs.detach().clone()
+                    self._residual_errors = (targets - means).pow(2).mean(dim=0)
         return total / max(n_steps, 1)
 
     def _predictive(self, inputs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
