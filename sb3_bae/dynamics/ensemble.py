@@ -187,8 +187,7 @@ class EnsembleDynamics(DynamicsModel):
             weight, bias = self._initial_layer(fan_in, fan_out)
             self.register_buffer(f"prior_weight_{i}", weight)
             self.register_buffer(f"prior_bias_{i}", bias)
-        self.has_fourier_prior = prior_scale > 0 and prior_function == "fourier"
-        if self.has_fourier_prior:
+        if prior_function == "fourier":  # prior_scale > 0, checked above
             # f(x) = sqrt(2 / F) sum_f w_f cos(omega_f . x + b_f), omega ~ N(0, I / l^2), b ~ U[0, 2 pi), w ~ N(0, 1):
             # E[f(x) f(x')] tends to exp(-|x - x'|^2 / (2 l^2)) as F grows.
             shape = (self.n_members, self.input_dim, PRIOR_FOURIER_FEATURES)
@@ -218,7 +217,7 @@ class EnsembleDynamics(DynamicsModel):
         """
         layers = self._frozen_layers or list(zip(self.weights, self.biases))
         mean, raw_log_var = self._members_mlp(inputs, layers).split(self.obs_dim, dim=-1)
-        if self.n_prior_layers or self.has_fourier_prior:
+        if self.prior_scale > 0:
             mean = mean + self.prior_scale * self.prior_mean(inputs)
         # Soft clamp between the learned bounds (PETS, appendix A.1): smooth, so gradients never vanish. The result
         # lies in [min, max + softplus(min - max)], the excess (e^-(max - min)) being negligible.
@@ -233,9 +232,9 @@ class EnsembleDynamics(DynamicsModel):
         :param inputs: normalised inputs as in ``forward``
         :return: ``(n_members, batch, obs_dim)``
         """
-        if self.has_fourier_prior:
-            x = inputs.expand(self.n_members, *inputs.shape) if inputs.dim() == 2 else inputs
-            return th.bmm(th.cos(th.baddbmm(self.prior_phases, x, self.prior_frequencies)), self.prior_amplitudes)
+        if self.prior_function == "fourier":
+            features = th.cos(th.baddbmm(self.prior_phases, self._per_member(inputs), self.prior_frequencies))
+            return th.bmm(features, self.prior_amplitudes)
         if not self.n_prior_layers:
             raise RuntimeError("this ensemble has no prior functions (prior_scale=0)")
         layers = [(getattr(self, f"prior_weight_{i}"), getattr(self, f"prior_bias_{i}")) for i in range(self.n_prior_layers)]
@@ -251,9 +250,13 @@ class EnsembleDynamics(DynamicsModel):
         weight = th.empty(self.n_members, fan_in, fan_out).uniform_(-bound, bound)
         return weight, th.empty(self.n_members, 1, fan_out).uniform_(-bound, bound)
 
+    def _per_member(self, inputs: th.Tensor) -> th.Tensor:
+        """``(n_members, batch, input_dim)``: shared inputs repeated for every member (a view), or as given."""
+        return inputs.expand(self.n_members, *inputs.shape) if inputs.dim() == 2 else inputs
+
     def _members_mlp(self, inputs: th.Tensor, layers: list[tuple[th.Tensor, th.Tensor]]) -> th.Tensor:
         """Every member's MLP of ``(weight, bias)`` layers (``activation`` between them), in one batched pass."""
-        x = inputs.expand(self.n_members, *inputs.shape) if inputs.dim() == 2 else inputs
+        x = self._per_member(inputs)
         for i, (weight, bias) in enumerate(layers):
             x = th.baddbmm(bias, x, weight)
             if i < len(layers) - 1:
@@ -293,10 +296,11 @@ class EnsembleDynamics(DynamicsModel):
         if self.variance_floor != "learned":
             with th.no_grad():
                 means, _ = self(inputs)
-                self.residual_log_var.copy_((targets - means).pow(2).mean(dim=(0, 1)).log())
+                squared_errors = (targets - means).pow(2)
+                self.residual_log_var.copy_(squared_errors.mean(dim=(0, 1)).log())
                 if self.variance_floor == "local_residual":
                     self._residual_inputs = inputs.detach().clone()
-                    self._residual_errors = (targets - means).pow(2).mean(dim=0)
+                    self._residual_errors = squared_errors.mean(dim=0)
         return total / max(n_steps, 1)
 
     def _predictive(self, inputs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
