@@ -11,9 +11,21 @@ from gymnasium import spaces
 from torch import nn
 
 from sb3_bae.dynamics.base import DynamicsModel
+from sb3_bae.dynamics.exact_gp import log_marginal_likelihood
+from sb3_bae.dynamics.kernels import RBFKernel, inverse_softplus
 from sb3_bae.exploration.information_gain import MIXTURE_INFORMATION_MEASURES, mixture_information
 
-__all__ = ["PRIOR_FOURIER_FEATURES", "PRIOR_FUNCTIONS", "RESIDUAL_NEIGHBOURS", "VARIANCE_FLOORS", "EnsembleDynamics"]
+__all__ = [
+    "EVIDENCE_LEARNING_RATE",
+    "EVIDENCE_MIN_NOISE",
+    "EVIDENCE_POINTS",
+    "EVIDENCE_STEPS",
+    "PRIOR_FOURIER_FEATURES",
+    "PRIOR_FUNCTIONS",
+    "RESIDUAL_NEIGHBOURS",
+    "VARIANCE_FLOORS",
+    "EnsembleDynamics",
+]
 
 VARIANCE_FLOORS = ("learned", "residual", "local_residual")
 # Training inputs whose error floors a prediction under ``variance_floor="local_residual"``: a few, so that one
@@ -24,6 +36,15 @@ PRIOR_FUNCTIONS = ("mlp", "fourier")
 # Random features per member of the "fourier" prior. The prior's covariance is the kernel's for any number of
 # them; more make each draw closer to a Gaussian process sample, fewer cost less per imagined step.
 PRIOR_FOURIER_FEATURES = 128
+# ``prior_lengthscale="evidence"``: the prior's GP hyperparameters maximise the exact marginal likelihood of a
+# random subset of the data (at most EVIDENCE_POINTS transitions, so a step costs the same in long runs), with
+# EVIDENCE_STEPS Adam steps per fit from where the last fit left them. The optimiser starts afresh at every fit,
+# so the hyperparameters in the state dict are the whole state of the prior.
+EVIDENCE_POINTS = 256
+EVIDENCE_STEPS = 10
+EVIDENCE_LEARNING_RATE = 0.05
+# Least noise variance of the evidence GP (normalised targets): noiseless data would drive it to zero.
+EVIDENCE_MIN_NOISE = 1e-4
 
 
 class EnsembleDynamics(DynamicsModel):
@@ -101,7 +122,13 @@ class EnsembleDynamics(DynamicsModel):
         lengthscale, so the members' disagreement rises at the data's edge, as a GP's uncertainty does
     :param prior_lengthscale: lengthscale of the ``"fourier"`` prior, in the normalised units of the model's
         inputs (one standard deviation of the data per observation dimension and continuous action dimension; the
-        one-hot codes of discrete actions are not normalised, so two actions lie sqrt(2) apart); unused by ``"mlp"``
+        one-hot codes of discrete actions are not normalised, so two actions lie sqrt(2) apart); unused by
+        ``"mlp"``. ``"evidence"``: empirical Bayes, each output's prior a draw from the GP whose ARD lengthscales,
+        outputscale and noise maximise the marginal likelihood of the data (type-II maximum likelihood, refitted at
+        every ``fit``: ``EVIDENCE_STEPS`` Adam steps on at most ``EVIDENCE_POINTS`` transitions), as the GP
+        dynamics models learn theirs. A fixed lengthscale is the same in every direction, so an action never taken
+        in a visited state stays uncertain however alike the data say the states are; with the evidence's
+        lengthscales the members disagree where a GP fitted to the data would be uncertain
     """
 
     def __init__(
@@ -125,7 +152,7 @@ class EnsembleDynamics(DynamicsModel):
         prior_scale: float = 0.0,
         prediction_min_log_var: float | None = None,
         prior_function: str = "mlp",
-        prior_lengthscale: float = 1.0,
+        prior_lengthscale: float | str = 1.0,
     ) -> None:
         super().__init__(observation_space, action_space, learning_rate=learning_rate)
         if n_members < 1:
@@ -148,9 +175,12 @@ class EnsembleDynamics(DynamicsModel):
             raise ValueError(f"prior_scale must be a finite number >= 0, got {prior_scale!r}")
         if prior_function not in PRIOR_FUNCTIONS:
             raise ValueError(f"prior_function must be one of {PRIOR_FUNCTIONS}, got {prior_function!r}")
+        evidence = prior_lengthscale == "evidence"
         lengthscale_ok = isinstance(prior_lengthscale, numbers.Real) and 0 < prior_lengthscale < math.inf
-        if isinstance(prior_lengthscale, bool) or not lengthscale_ok:
-            raise ValueError(f"prior_lengthscale must be a finite positive number, got {prior_lengthscale!r}")
+        if not evidence and (isinstance(prior_lengthscale, bool) or not lengthscale_ok):
+            raise ValueError(f"prior_lengthscale must be a finite positive number or 'evidence', got {prior_lengthscale!r}")
+        if evidence and prior_function != "fourier":
+            raise ValueError("prior_lengthscale='evidence' needs prior_function='fourier'")
         if prior_function != "mlp" and prior_scale == 0:
             raise ValueError(f"prior_function={prior_function!r} needs prior_scale > 0 (0: no prior at all)")
         self.n_members = n_members
@@ -160,7 +190,7 @@ class EnsembleDynamics(DynamicsModel):
         self.prediction_min_log_var = None if prediction_min_log_var is None else float(prediction_min_log_var)
         self.prior_scale = float(prior_scale)
         self.prior_function = prior_function
-        self.prior_lengthscale = float(prior_lengthscale)
+        self.prior_lengthscale: float | str = "evidence" if evidence else float(prior_lengthscale)
         # The member of each imagined trajectory, drawn at the first step of a frozen block (trajectory sampling).
         self._trajectory_members: th.Tensor | None = None
         # ``(weight, bias)`` per layer, read out of the parameter lists once per frozen block (the imagined step).
@@ -190,11 +220,32 @@ class EnsembleDynamics(DynamicsModel):
         if prior_function == "fourier":  # prior_scale > 0, checked above
             # f(x) = sqrt(2 / F) sum_f w_f cos(omega_f . x + b_f), omega ~ N(0, I / l^2), b ~ U[0, 2 pi), w ~ N(0, 1):
             # E[f(x) f(x')] tends to exp(-|x - x'|^2 / (2 l^2)) as F grows.
-            shape = (self.n_members, self.input_dim, PRIOR_FOURIER_FEATURES)
-            self.register_buffer("prior_frequencies", th.randn(shape) / self.prior_lengthscale)
-            self.register_buffer("prior_phases", 2 * math.pi * th.rand(self.n_members, 1, PRIOR_FOURIER_FEATURES))
-            amplitudes = th.randn(self.n_members, PRIOR_FOURIER_FEATURES, self.obs_dim) * math.sqrt(2 / PRIOR_FOURIER_FEATURES)
-            self.register_buffer("prior_amplitudes", amplitudes)
+            if not evidence:
+                shape = (self.n_members, self.input_dim, PRIOR_FOURIER_FEATURES)
+                self.register_buffer("prior_frequencies", th.randn(shape) / self.prior_lengthscale)
+                self.register_buffer("prior_phases", 2 * math.pi * th.rand(self.n_members, 1, PRIOR_FOURIER_FEATURES))
+                amplitudes = th.randn(self.n_members, PRIOR_FOURIER_FEATURES, self.obs_dim)
+                self.register_buffer("prior_amplitudes", amplitudes * math.sqrt(2 / PRIOR_FOURIER_FEATURES))
+            else:
+                # One block of features per output, each with its own ARD lengthscales: unit frequencies here,
+                # divided by the evidence GP's lengthscales in ``prior_mean``; the amplitudes are block-diagonal
+                # (output d reads only its block) and times the GP's outputscale's root there.
+                n_features = self.obs_dim * PRIOR_FOURIER_FEATURES
+                self.register_buffer("prior_frequencies", th.randn(self.n_members, self.input_dim, n_features))
+                self.register_buffer("prior_phases", 2 * math.pi * th.rand(self.n_members, 1, n_features))
+                blocks = th.randn(self.n_members, self.obs_dim, PRIOR_FOURIER_FEATURES) * math.sqrt(2 / PRIOR_FOURIER_FEATURES)
+                amplitudes = th.zeros(self.n_members, n_features, self.obs_dim)
+                for d in range(self.obs_dim):
+                    amplitudes[:, d * PRIOR_FOURIER_FEATURES : (d + 1) * PRIOR_FOURIER_FEATURES, d] = blocks[:, d]
+                self.register_buffer("prior_amplitudes", amplitudes)
+        # The evidence GP: one ARD squared-exponential kernel and noise per output. Its hyperparameters are fixed
+        # parameters (saved, outside the members' optimiser); only ``_fit_prior_kernel`` moves them.
+        self.prior_kernel: RBFKernel | None = None
+        if evidence:
+            self.prior_kernel = RBFKernel(self.input_dim, (self.obs_dim,))
+            self.prior_raw_noise = nn.Parameter(inverse_softplus(th.full((self.obs_dim,), 0.1)))
+            for parameter in self._prior_hyperparameters():
+                parameter.requires_grad_(False)
         self.max_log_var = nn.Parameter(th.full((self.obs_dim,), float(max_log_var)))
         self.min_log_var = nn.Parameter(th.full((self.obs_dim,), float(min_log_var)))
         # log of the members' mean squared training error per output (normalised units); -inf: no floor yet.
@@ -233,12 +284,47 @@ class EnsembleDynamics(DynamicsModel):
         :return: ``(n_members, batch, obs_dim)``
         """
         if self.prior_function == "fourier":
-            features = th.cos(th.baddbmm(self.prior_phases, self._per_member(inputs), self.prior_frequencies))
-            return th.bmm(features, self.prior_amplitudes)
+            frequencies = self.prior_frequencies
+            if self.prior_kernel is not None:
+                # (obs_dim, 1, input_dim) lengthscales -> (input_dim, obs_dim * F), one column block per output.
+                lengthscale = self.prior_kernel.lengthscale[:, 0].mT.repeat_interleave(PRIOR_FOURIER_FEATURES, dim=1)
+                frequencies = frequencies / lengthscale
+            features = th.cos(th.baddbmm(self.prior_phases, self._per_member(inputs), frequencies))
+            prior = th.bmm(features, self.prior_amplitudes)
+            if self.prior_kernel is not None:
+                prior = prior * self.prior_kernel.outputscale.sqrt()
+            return prior
         if not self.n_prior_layers:
             raise RuntimeError("this ensemble has no prior functions (prior_scale=0)")
         layers = [(getattr(self, f"prior_weight_{i}"), getattr(self, f"prior_bias_{i}")) for i in range(self.n_prior_layers)]
         return self._members_mlp(inputs, layers)
+
+    @property
+    def prior_noise(self) -> th.Tensor:
+        """Noise variance of the evidence GP per output (normalised units), ``(obs_dim,)``."""
+        return nn.functional.softplus(self.prior_raw_noise) + EVIDENCE_MIN_NOISE
+
+    def _prior_hyperparameters(self) -> list[nn.Parameter]:
+        assert self.prior_kernel is not None
+        return [*self.prior_kernel.parameters(), self.prior_raw_noise]
+
+    def _fit_prior_kernel(self, inputs: th.Tensor, targets: th.Tensor) -> None:
+        """Move the evidence GP's hyperparameters up its log marginal likelihood on a random subset of the data."""
+        subset = th.randperm(inputs.shape[0], device=self.device)[:EVIDENCE_POINTS]
+        inputs, targets = inputs[subset], targets[subset]
+        parameters = self._prior_hyperparameters()
+        optimizer = th.optim.Adam(parameters, lr=EVIDENCE_LEARNING_RATE)
+        for parameter in parameters:
+            parameter.requires_grad_(True)
+        try:
+            for _ in range(EVIDENCE_STEPS):
+                loss = -log_marginal_likelihood(self.prior_kernel, self.prior_noise, inputs, targets).sum() / inputs.shape[0]
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                optimizer.step()
+        finally:
+            for parameter in parameters:
+                parameter.requires_grad_(False)
 
     def _initial_layer(self, fan_in: int, fan_out: int) -> tuple[th.Tensor, th.Tensor]:
         """
@@ -271,6 +357,8 @@ class EnsembleDynamics(DynamicsModel):
 
     def _fit_normalized(self, inputs: th.Tensor, targets: th.Tensor, n_steps: int) -> float:
         assert self.optimizer is not None
+        if self.prior_kernel is not None and n_steps > 0:
+            self._fit_prior_kernel(inputs, targets)  # before the members, which learn the data minus the prior
         n = inputs.shape[0]
         batch_size = min(self.batch_size, n)
         order = self._member_indices(n)
