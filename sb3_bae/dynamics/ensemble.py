@@ -11,7 +11,7 @@ from gymnasium import spaces
 from torch import nn
 
 from sb3_bae.dynamics.base import DynamicsModel
-from sb3_bae.dynamics.exact_gp import log_marginal_likelihood
+from sb3_bae.dynamics.exact_gp import log_marginal_likelihood, noisy_cholesky
 from sb3_bae.dynamics.kernels import RBFKernel, inverse_softplus
 from sb3_bae.exploration.information_gain import MIXTURE_INFORMATION_MEASURES, mixture_information
 
@@ -123,12 +123,14 @@ class EnsembleDynamics(DynamicsModel):
     :param prior_lengthscale: lengthscale of the ``"fourier"`` prior, in the normalised units of the model's
         inputs (one standard deviation of the data per observation dimension and continuous action dimension; the
         one-hot codes of discrete actions are not normalised, so two actions lie sqrt(2) apart); unused by
-        ``"mlp"``. ``"evidence"``: empirical Bayes, each output's prior a draw from the GP whose ARD lengthscales,
-        outputscale and noise maximise the marginal likelihood of the data (type-II maximum likelihood, refitted at
-        every ``fit``: ``EVIDENCE_STEPS`` Adam steps on at most ``EVIDENCE_POINTS`` transitions), as the GP
-        dynamics models learn theirs. A fixed lengthscale is the same in every direction, so an action never taken
-        in a visited state stays uncertain however alike the data say the states are; with the evidence's
-        lengthscales the members disagree where a GP fitted to the data would be uncertain
+        ``"mlp"``. ``"evidence"``: empirical Bayes, each output's prior a draw from a GP of unit variance whose ARD
+        lengthscales maximise, with an outputscale and a noise variance, the marginal likelihood of the data
+        (type-II maximum likelihood, refitted at every ``fit``: ``EVIDENCE_STEPS`` Adam steps on at most
+        ``EVIDENCE_POINTS`` transitions), as the GP dynamics models learn theirs. The fitted outputscale is not
+        used: on noiseless data it grows to 10 or more, and the members then cannot cancel their priors on the
+        data within a fit (measured on Unichain100-v0). A fixed lengthscale is the same in every direction, so an
+        action never taken in a visited state stays uncertain however alike the data say the states are; with the
+        evidence's lengthscales the members disagree where a GP fitted to the data would be uncertain
     """
 
     def __init__(
@@ -229,7 +231,7 @@ class EnsembleDynamics(DynamicsModel):
             else:
                 # One block of features per output, each with its own ARD lengthscales: unit frequencies here,
                 # divided by the evidence GP's lengthscales in ``prior_mean``; the amplitudes are block-diagonal
-                # (output d reads only its block) and times the GP's outputscale's root there.
+                # (output d reads only its block).
                 n_features = self.obs_dim * PRIOR_FOURIER_FEATURES
                 self.register_buffer("prior_frequencies", th.randn(self.n_members, self.input_dim, n_features))
                 self.register_buffer("prior_phases", 2 * math.pi * th.rand(self.n_members, 1, n_features))
@@ -244,7 +246,7 @@ class EnsembleDynamics(DynamicsModel):
         if evidence:
             self.prior_kernel = RBFKernel(self.input_dim, (self.obs_dim,))
             self.prior_raw_noise = nn.Parameter(inverse_softplus(th.full((self.obs_dim,), 0.1)))
-            for parameter in self._prior_hyperparameters():
+            for parameter in [*self.prior_kernel.parameters(), self.prior_raw_noise]:
                 parameter.requires_grad_(False)
         self.max_log_var = nn.Parameter(th.full((self.obs_dim,), float(max_log_var)))
         self.min_log_var = nn.Parameter(th.full((self.obs_dim,), float(min_log_var)))
@@ -290,41 +292,46 @@ class EnsembleDynamics(DynamicsModel):
                 lengthscale = self.prior_kernel.lengthscale[:, 0].mT.repeat_interleave(PRIOR_FOURIER_FEATURES, dim=1)
                 frequencies = frequencies / lengthscale
             features = th.cos(th.baddbmm(self.prior_phases, self._per_member(inputs), frequencies))
-            prior = th.bmm(features, self.prior_amplitudes)
-            if self.prior_kernel is not None:
-                prior = prior * self.prior_kernel.outputscale.sqrt()
-            return prior
+            return th.bmm(features, self.prior_amplitudes)
         if not self.n_prior_layers:
             raise RuntimeError("this ensemble has no prior functions (prior_scale=0)")
         layers = [(getattr(self, f"prior_weight_{i}"), getattr(self, f"prior_bias_{i}")) for i in range(self.n_prior_layers)]
         return self._members_mlp(inputs, layers)
 
-    @property
-    def prior_noise(self) -> th.Tensor:
-        """Noise variance of the evidence GP per output (normalised units), ``(obs_dim,)``."""
-        return nn.functional.softplus(self.prior_raw_noise) + EVIDENCE_MIN_NOISE
-
-    def _prior_hyperparameters(self) -> list[nn.Parameter]:
-        assert self.prior_kernel is not None
-        return [*self.prior_kernel.parameters(), self.prior_raw_noise]
-
+    @th.no_grad()
     def _fit_prior_kernel(self, inputs: th.Tensor, targets: th.Tensor) -> None:
         """Move the evidence GP's hyperparameters up its log marginal likelihood on a random subset of the data."""
+        assert self.prior_kernel is not None
         subset = th.randperm(inputs.shape[0], device=self.device)[:EVIDENCE_POINTS]
-        inputs, targets = inputs[subset], targets[subset]
-        parameters = self._prior_hyperparameters()
-        optimizer = th.optim.Adam(parameters, lr=EVIDENCE_LEARNING_RATE)
-        for parameter in parameters:
-            parameter.requires_grad_(True)
-        try:
-            for _ in range(EVIDENCE_STEPS):
-                loss = -log_marginal_likelihood(self.prior_kernel, self.prior_noise, inputs, targets).sum() / inputs.shape[0]
+        # In float64: noiseless data push the noise to its floor, where float32 factorisations break down.
+        inputs, targets = inputs[subset].double(), targets[subset].double()
+        parameters = {name: value.double() for name, value in self.prior_kernel.named_parameters()}
+        parameters["raw_noise"] = self.prior_raw_noise.double()
+        leaves = {name: value.clone().requires_grad_(True) for name, value in parameters.items()}
+        optimizer = th.optim.Adam(leaves.values(), lr=EVIDENCE_LEARNING_RATE)
+        kernel_names = [name for name in parameters if name != "raw_noise"]
+        with th.enable_grad():
+            for step in range(EVIDENCE_STEPS + 1):
+                covariance = th.func.functional_call(
+                    self.prior_kernel, {name: leaves[name] for name in kernel_names}, (inputs, inputs)
+                )
+                noise = nn.functional.softplus(leaves["raw_noise"]) + EVIDENCE_MIN_NOISE
+                try:
+                    loss = -log_marginal_likelihood(noisy_cholesky(covariance, noise), targets).sum() / inputs.shape[0]
+                except RuntimeError:  # no factorisation even with jitter: degenerate values
+                    break
+                if not bool(th.isfinite(loss)):
+                    break
+                # The last values whose evidence could be computed are the ones kept.
+                parameters = {name: leaf.detach().clone() for name, leaf in leaves.items()}
+                if step == EVIDENCE_STEPS:
+                    break
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 optimizer.step()
-        finally:
-            for parameter in parameters:
-                parameter.requires_grad_(False)
+        for name, value in self.prior_kernel.named_parameters():
+            value.copy_(parameters[name])
+        self.prior_raw_noise.copy_(parameters["raw_noise"])
 
     def _initial_layer(self, fan_in: int, fan_out: int) -> tuple[th.Tensor, th.Tensor]:
         """

@@ -8,9 +8,9 @@ from torch import nn
 from torch.nn import functional as F
 
 from sb3_bae.dynamics.base import DynamicsModel
-from sb3_bae.dynamics.kernels import Kernel, cholesky_with_jitter, inverse_softplus, make_kernel
+from sb3_bae.dynamics.kernels import cholesky_with_jitter, inverse_softplus, make_kernel
 
-__all__ = ["ExactGPDynamics", "farthest_point_indices", "log_marginal_likelihood"]
+__all__ = ["ExactGPDynamics", "farthest_point_indices", "log_marginal_likelihood", "noisy_cholesky"]
 
 
 def farthest_point_indices(points: th.Tensor, k: int, reference: th.Tensor | None = None, chunk: int = 256) -> th.Tensor:
@@ -40,37 +40,31 @@ def farthest_point_indices(points: th.Tensor, k: int, reference: th.Tensor | Non
     return chosen
 
 
-def noisy_kernel_cholesky(kernel: Kernel, noise: th.Tensor, inputs: th.Tensor) -> th.Tensor:
-    """
-    Cholesky factor of ``K + sigma^2 I`` for each of a batch of kernels.
-
-    :param kernel: kernel with batch shape ``(d,)``
-    :param noise: noise variance of each, ``(d,)``
-    :param inputs: ``(n, input_dim)``
-    :return: lower-triangular ``(d, n, n)``
-    """
-    covariance = kernel(inputs, inputs)
-    eye = th.eye(inputs.shape[0], dtype=covariance.dtype, device=covariance.device)
-    return cholesky_with_jitter(covariance + noise[:, None, None] * eye)
-
-
-def log_marginal_likelihood(kernel: Kernel, noise: th.Tensor, inputs: th.Tensor, targets: th.Tensor) -> th.Tensor:
+def log_marginal_likelihood(factor: th.Tensor, targets: th.Tensor) -> th.Tensor:
     """
     Exact log marginal likelihood ``log N(y_d | 0, K_d + sigma_d^2 I)`` of zero-mean GPs, one per target column.
 
-    :param kernel: kernel with batch shape ``(d,)``
-    :param noise: noise variance of each GP, ``(d,)``
-    :param inputs: ``(n, input_dim)``
+    :param factor: lower Cholesky factor of each ``K_d + sigma_d^2 I``, ``(d, n, n)``
     :param targets: ``(n, d)``
     :return: ``(d,)``
     """
-    n = inputs.shape[0]
-    factor = noisy_kernel_cholesky(kernel, noise, inputs)
     y = targets.mT.unsqueeze(-1)
     alpha = th.cholesky_solve(y, factor)
     quadratic = (y * alpha).sum(dim=(-2, -1))
     log_det = 2.0 * factor.diagonal(dim1=-2, dim2=-1).log().sum(-1)
-    return -0.5 * (quadratic + log_det + n * math.log(2.0 * math.pi))
+    return -0.5 * (quadratic + log_det + targets.shape[0] * math.log(2.0 * math.pi))
+
+
+def noisy_cholesky(covariance: th.Tensor, noise: th.Tensor) -> th.Tensor:
+    """
+    Cholesky factor of ``K + sigma^2 I`` for a batch of kernel matrices.
+
+    :param covariance: ``(d, n, n)``
+    :param noise: noise variance of each, ``(d,)``
+    :return: lower-triangular ``(d, n, n)``
+    """
+    eye = th.eye(covariance.shape[-1], dtype=covariance.dtype, device=covariance.device)
+    return cholesky_with_jitter(covariance + noise[:, None, None] * eye)
 
 
 class ExactGPDynamics(DynamicsModel):
@@ -168,10 +162,10 @@ class ExactGPDynamics(DynamicsModel):
         :param targets: normalised targets ``(n, obs_dim)``
         :return: ``(obs_dim,)``
         """
-        return log_marginal_likelihood(self.kernel, self.noise, inputs, targets)
+        return log_marginal_likelihood(self._cholesky(inputs), targets)
 
     def _cholesky(self, inputs: th.Tensor) -> th.Tensor:
-        return noisy_kernel_cholesky(self.kernel, self.noise, inputs)
+        return noisy_cholesky(self.kernel(inputs, inputs), self.noise)
 
     def _fit_normalized(self, inputs: th.Tensor, targets: th.Tensor, n_steps: int) -> float:
         index = self.select_points(inputs)
