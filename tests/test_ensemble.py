@@ -505,3 +505,56 @@ def test_local_residual_floor_is_the_training_error_of_the_nearest_inputs():
     local.double()
     assert local._residual_inputs.dtype == th.float64
     local.predict_members(obs.double(), actions.double())
+
+
+def test_evidence_prior_takes_its_lengthscales_from_the_data():
+    # Targets that depend on the action and the second state coordinate only: the evidence GP should find the
+    # first coordinate irrelevant (a long lengthscale), and the prior of every output is then a draw from a unit
+    # squared-exponential kernel with those ARD lengthscales.
+    th.manual_seed(0)
+    kwargs = {"hidden_sizes": (8,), "prior_scale": 1.0, "prior_function": "fourier", "prior_lengthscale": "evidence"}
+    model = EnsembleDynamics(OBS_2D, spaces.Discrete(3), n_members=2000, **kwargs)
+    n_features = 2 * PRIOR_FOURIER_FEATURES
+    assert model.prior_frequencies.shape == (2000, model.input_dim, n_features)
+    rng = np.random.default_rng(0)
+    obs = rng.uniform(-2, 2, (120, 2))
+    actions = rng.integers(3, size=120)
+    step = np.stack([np.sin(2 * obs[:, 1]), np.cos(2 * obs[:, 1])], axis=1) * (actions[:, None] - 1)
+    dataset = model.make_dataset()
+    dataset.add(obs, actions, obs + step)
+    inputs, targets = model.normalized_data(dataset)
+
+    def evidence() -> th.Tensor:
+        # Closed form: log N(y | 0, K + sigma^2 I), all 120 points (the subset is the whole data in some order).
+        kernel, noise = model.prior_kernel, model.prior_noise_variance
+        covariance = kernel(inputs, inputs) + noise[:, None, None] * th.eye(len(inputs))
+        normal = th.distributions.MultivariateNormal(th.zeros(len(inputs)), covariance.double())
+        return normal.log_prob(targets.mT.double()).sum()
+
+    before = evidence()
+    prior_before = model.prior_mean(inputs[:4]).clone()
+    for _ in range(8):
+        model.fit(dataset, 1)
+    assert float(evidence()) > float(before) + 10.0
+    lengthscale = model.prior_kernel.lengthscale[:, 0]  # (outputs, inputs)
+    assert bool((lengthscale[:, 0] > 1.5 * lengthscale[:, 1]).all()), lengthscale
+    # The prior moved with the lengthscales (and nothing else trains it).
+    assert not th.allclose(model.prior_mean(inputs[:4]), prior_before)
+    optimised = {id(p) for group in model.optimizer.param_groups for p in group["params"]}
+    assert not any(id(p) in optimised for p in model.prior_kernel.parameters())
+
+    # Each output's prior covariance over the members is the kernel of that output's lengthscales.
+    probe = th.randn(6, model.input_dim)
+    draws = model.prior_mean(probe)  # (members, 6, outputs)
+    for d in range(2):
+        empirical = draws[..., d].T @ draws[..., d] / draws.shape[0]
+        scaled = probe / lengthscale[d]
+        assert float((empirical - th.exp(-th.cdist(scaled, scaled).pow(2) / 2)).abs().max()) < 0.08
+    # A loaded copy has the same prior; "evidence" needs the Fourier prior.
+    copy = EnsembleDynamics(OBS_2D, spaces.Discrete(3), n_members=2000, **kwargs)
+    copy.load_state_dict(model.state_dict())
+    th.testing.assert_close(copy.prior_mean(probe), draws)
+    with pytest.raises(ValueError, match="needs prior_function='fourier'"):
+        EnsembleDynamics(OBS_1D, ACT_1D, prior_scale=1.0, prior_lengthscale="evidence")
+    with pytest.raises(ValueError, match="prior_lengthscale"):
+        EnsembleDynamics(OBS_1D, ACT_1D, prior_scale=1.0, prior_function="fourier", prior_lengthscale="fitted")

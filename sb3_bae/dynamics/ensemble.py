@@ -298,6 +298,15 @@ class EnsembleDynamics(DynamicsModel):
         layers = [(getattr(self, f"prior_weight_{i}"), getattr(self, f"prior_bias_{i}")) for i in range(self.n_prior_layers)]
         return self._members_mlp(inputs, layers)
 
+    @property
+    def prior_noise_variance(self) -> th.Tensor:
+        """The evidence GP's noise variance per output (normalised units), ``(obs_dim,)``."""
+        return self._noise_variance(self.prior_raw_noise)
+
+    @staticmethod
+    def _noise_variance(raw_noise: th.Tensor) -> th.Tensor:
+        return nn.functional.softplus(raw_noise) + EVIDENCE_MIN_NOISE
+
     @th.no_grad()
     def _fit_prior_kernel(self, inputs: th.Tensor, targets: th.Tensor) -> None:
         """Move the evidence GP's hyperparameters up its log marginal likelihood on a random subset of the data."""
@@ -315,7 +324,7 @@ class EnsembleDynamics(DynamicsModel):
                 covariance = th.func.functional_call(
                     self.prior_kernel, {name: leaves[name] for name in kernel_names}, (inputs, inputs)
                 )
-                noise = nn.functional.softplus(leaves["raw_noise"]) + EVIDENCE_MIN_NOISE
+                noise = self._noise_variance(leaves["raw_noise"])
                 try:
                     loss = -log_marginal_likelihood(noisy_cholesky(covariance, noise), targets).sum() / inputs.shape[0]
                 except RuntimeError:  # no factorisation even with jitter: degenerate values
