@@ -367,3 +367,42 @@ def test_max_lengthscale_bounds_the_learned_lengthscales():
         lengthscales[bound] = model.head.kernel.lengthscale.detach()[0, 0]
     assert float(lengthscales[None][1]) > 1.5
     assert bool((lengthscales[1.5] < 1.5).all())
+
+
+@pytest.mark.parametrize("name", ["svgp", "deep_kernel", "ensemble", "bnn", "exact_gp"])
+def test_small_state_changes_are_scaled_and_constant_ones_are_not(name: str) -> None:
+    # Mountain Car's velocity changes by at most 0.0035 a step (standard deviation about 0.001): such a target must
+    # be scaled to unit variance like any other, while a state dimension that never changes stays unscaled.
+    rng = np.random.default_rng(0)
+    obs = rng.uniform(-1, 1, (200, 2))
+    actions = rng.integers(2, size=200)
+    change = 4e-4 * (np.sin(3 * obs[:, 0]) + 2 * actions - 1)
+    next_obs = obs + np.stack([change, np.zeros(200)], axis=1)
+    model = make_dynamics(name, spaces.Box(-1, 1, (2,)), spaces.Discrete(2))
+    dataset = model.make_dataset()
+    dataset.add(obs, actions, next_obs)
+    model.fit(dataset, 0)  # sets the statistics
+    _, targets = model.normalized_data(dataset)
+    np.testing.assert_allclose(model.target_normalizer.std[0].item(), change.std(), rtol=1e-3)  # float32 states
+    assert model.target_normalizer.std[1].item() == 1.0
+    np.testing.assert_allclose(targets[:, 0].std(unbiased=False).item(), 1.0, rtol=1e-5)
+
+
+def test_small_noiseless_state_changes_are_not_read_as_noise() -> None:
+    # In raw units the change would sit below the GP's noise floor (1e-6 in normalised units, a standard deviation
+    # of 0.001): the model would predict noise of the size of the whole signal, and imagined trajectories in such a
+    # dimension become random walks (BAE DK on Mountain Car, docs/results/mountain_car/README.md).
+    th.manual_seed(0)
+    rng = np.random.default_rng(0)
+    obs = rng.uniform(-1, 1, (200, 1))
+    actions = rng.integers(2, size=200)
+    change = 4e-4 * (np.sin(3 * obs[:, 0]) + 2 * actions - 1)
+    model = SVGPDynamics(spaces.Box(-1, 1, (1,)), spaces.Discrete(2), n_inducing=32)
+    dataset = model.make_dataset()
+    dataset.add(obs, actions, obs + change[:, None])
+    model.fit(dataset, 300)
+    query = th.as_tensor(obs[:50], dtype=th.float32)
+    prediction = model.predict(query, th.as_tensor(actions[:50]))
+    error = (prediction.mean[:, 0] - query[:, 0]).numpy() - change[:50]
+    assert float(np.abs(error).max()) < 0.2 * change.std()
+    assert float(prediction.aleatoric_var.sqrt().max()) < 0.2 * change.std()

@@ -13,7 +13,12 @@ from sb3_bae.common.optim import adam_kwargs
 from sb3_bae.dynamics.data import ActionEncoder, Normalizer, TransitionDataset, check_finite, check_spaces
 from sb3_bae.exploration.information_gain import gaussian_information_gain
 
-__all__ = ["DynamicsModel", "Prediction"]
+__all__ = ["TARGET_MIN_STD", "DynamicsModel", "Prediction"]
+
+# Below this standard deviation a target dimension (a state change) is taken as constant and left unscaled. It is
+# far below the inputs' threshold: Mountain Car's velocity changes by at most 0.0035 a step (standard deviation
+# about 0.001), and left in raw units they sat under every model's noise floor, which is set for unit variance.
+TARGET_MIN_STD = 1e-6
 
 
 class Prediction(NamedTuple):
@@ -69,7 +74,7 @@ class DynamicsModel(nn.Module, ABC):
         self.input_dim = self.obs_dim + self.action_encoder.dim
         self.learning_rate = learning_rate
         self.input_normalizer = Normalizer(self.input_dim)
-        self.target_normalizer = Normalizer(self.obs_dim)
+        self.target_normalizer = Normalizer(self.obs_dim, min_std=TARGET_MIN_STD)
         self.optimizer: th.optim.Optimizer | None = None
         # Set inside ``frozen()`` only: inputs then come from the planning loop, whose outputs are checked instead.
         self._frozen_units: _FrozenUnits | None = None
