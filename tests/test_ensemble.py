@@ -1,6 +1,7 @@
 """Deep ensemble dynamics: batched forward, training, uncertainty, Jensen-Renyi gain, sampling, save/load."""
 
 import contextlib
+import copy
 import math
 
 import numpy as np
@@ -9,8 +10,10 @@ import torch as th
 from gymnasium import spaces
 from torch import nn
 
+from sb3_bae.dynamics import ensemble as ensemble_module
 from sb3_bae.dynamics import make_dynamics
 from sb3_bae.dynamics.ensemble import PRIOR_FOURIER_FEATURES, RESIDUAL_NEIGHBOURS, EnsembleDynamics
+from sb3_bae.dynamics.exact_gp import log_marginal_likelihood
 from sb3_bae.exploration.information_gain import jensen_renyi_divergence
 
 # A 1-D regression with a gap (paper, Figure 4): the input is the action, the observation is held at zero, so
@@ -508,9 +511,9 @@ def test_local_residual_floor_is_the_training_error_of_the_nearest_inputs():
 
 
 def test_evidence_prior_takes_its_lengthscales_from_the_data():
-    # Targets that depend on the action and the second state coordinate only: the evidence GP should find the
-    # first coordinate irrelevant (a long lengthscale), and the prior of every output is then a draw from a unit
-    # squared-exponential kernel with those ARD lengthscales.
+    # Each output depends on the action and one state coordinate, not the same one: the evidence GP should find the
+    # other coordinate irrelevant for that output (a long lengthscale), and each output's prior is then a draw from a
+    # unit squared-exponential kernel with its own ARD lengthscales.
     th.manual_seed(0)
     kwargs = {"hidden_sizes": (8,), "prior_scale": 1.0, "prior_function": "fourier", "prior_lengthscale": "evidence"}
     model = EnsembleDynamics(OBS_2D, spaces.Discrete(3), n_members=2000, **kwargs)
@@ -519,7 +522,8 @@ def test_evidence_prior_takes_its_lengthscales_from_the_data():
     rng = np.random.default_rng(0)
     obs = rng.uniform(-2, 2, (120, 2))
     actions = rng.integers(3, size=120)
-    step = np.stack([np.sin(2 * obs[:, 1]), np.cos(2 * obs[:, 1])], axis=1) * (actions[:, None] - 1)
+    # Output 0 varies along the second coordinate only, output 1 along the first only.
+    step = np.stack([np.sin(2 * obs[:, 1]), np.cos(2 * obs[:, 0])], axis=1) * (actions[:, None] - 1)
     dataset = model.make_dataset()
     dataset.add(obs, actions, obs + step)
     inputs, targets = model.normalized_data(dataset)
@@ -537,11 +541,12 @@ def test_evidence_prior_takes_its_lengthscales_from_the_data():
         model.fit(dataset, 1)
     assert float(evidence()) > float(before) + 10.0
     lengthscale = model.prior_kernel.lengthscale[:, 0]  # (outputs, inputs)
-    assert bool((lengthscale[:, 0] > 1.5 * lengthscale[:, 1]).all()), lengthscale
+    assert float(lengthscale[0, 0]) > 1.5 * float(lengthscale[0, 1]), lengthscale
+    assert float(lengthscale[1, 1]) > 1.5 * float(lengthscale[1, 0]), lengthscale
     # The prior moved with the lengthscales (and nothing else trains it).
     assert not th.allclose(model.prior_mean(inputs[:4]), prior_before)
     optimised = {id(p) for group in model.optimizer.param_groups for p in group["params"]}
-    assert not any(id(p) in optimised for p in model.prior_kernel.parameters())
+    assert not any(id(p) in optimised for p in [*model.prior_kernel.parameters(), model.prior_raw_noise])
 
     # Each output's prior covariance over the members is the kernel of that output's lengthscales.
     probe = th.randn(6, model.input_dim)
@@ -558,3 +563,47 @@ def test_evidence_prior_takes_its_lengthscales_from_the_data():
         EnsembleDynamics(OBS_1D, ACT_1D, prior_scale=1.0, prior_lengthscale="evidence")
     with pytest.raises(ValueError, match="prior_lengthscale"):
         EnsembleDynamics(OBS_1D, ACT_1D, prior_scale=1.0, prior_function="fourier", prior_lengthscale="fitted")
+
+
+def test_evidence_fit_keeps_the_last_hyperparameters_whose_evidence_was_finite(monkeypatch):
+    th.manual_seed(0)
+    kwargs = {"hidden_sizes": (8,), "prior_scale": 1.0, "prior_function": "fourier", "prior_lengthscale": "evidence"}
+    model = EnsembleDynamics(OBS_2D, spaces.Discrete(3), n_members=3, **kwargs)
+    rng = np.random.default_rng(0)
+    obs = rng.uniform(-2, 2, (60, 2))
+    dataset = model.make_dataset()
+    dataset.add(obs, rng.integers(3, size=60), obs + 0.1 * np.sin(obs))
+    model.fit(dataset, 0)  # sets the normalisers from the data; no training, no evidence fit
+    inputs, targets = model.normalized_data(dataset)
+    initial = model.prior_kernel.raw_lengthscale.clone()
+    # Reference: one evidence step, then the final evaluation.
+    reference = copy.deepcopy(model)
+    with monkeypatch.context() as patch:
+        patch.setattr(ensemble_module, "EVIDENCE_STEPS", 1)
+        th.manual_seed(1)
+        reference._fit_prior_kernel(inputs, targets)
+    assert not th.equal(reference.prior_kernel.raw_lengthscale, initial)
+    # The full fit, whose evidence turns non-finite at its third evaluation (after two steps), keeps the values of
+    # the second, the last finite one (after one step).
+    calls = []
+
+    def failing(factor: th.Tensor, targets: th.Tensor) -> th.Tensor:
+        calls.append(1)
+        value = log_marginal_likelihood(factor, targets)
+        return value if len(calls) < 3 else value * math.nan
+
+    with monkeypatch.context() as patch:
+        patch.setattr(ensemble_module, "log_marginal_likelihood", failing)
+        th.manual_seed(1)
+        model._fit_prior_kernel(inputs, targets)
+    assert len(calls) == 3
+    th.testing.assert_close(model.prior_kernel.raw_lengthscale, reference.prior_kernel.raw_lengthscale)
+    th.testing.assert_close(model.prior_raw_noise, reference.prior_raw_noise)
+    # Non-finite hyperparameters (a factorisation of NaN entries) end the fit without an error and change nothing.
+    with th.no_grad():
+        model.prior_kernel.raw_outputscale.fill_(math.nan)
+    before = model.prior_kernel.raw_lengthscale.clone()
+    model._fit_prior_kernel(inputs, targets)
+    th.testing.assert_close(model.prior_kernel.raw_lengthscale, before)
+    with pytest.raises(RuntimeError, match="evidence GP"):
+        _ = EnsembleDynamics(OBS_1D, ACT_1D).prior_noise_variance

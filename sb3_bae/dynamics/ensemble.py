@@ -301,6 +301,8 @@ class EnsembleDynamics(DynamicsModel):
     @property
     def prior_noise_variance(self) -> th.Tensor:
         """The evidence GP's noise variance per output (normalised units), ``(obs_dim,)``."""
+        if self.prior_kernel is None:
+            raise RuntimeError("only an ensemble with prior_lengthscale='evidence' has an evidence GP")
         return self._noise_variance(self.prior_raw_noise)
 
     @staticmethod
@@ -327,7 +329,7 @@ class EnsembleDynamics(DynamicsModel):
                 noise = self._noise_variance(leaves["raw_noise"])
                 try:
                     loss = -log_marginal_likelihood(noisy_cholesky(covariance, noise), targets).sum() / inputs.shape[0]
-                except RuntimeError:  # no factorisation even with jitter: degenerate values
+                except (RuntimeError, ValueError):  # no factorisation even with jitter, or non-finite entries
                     break
                 if not bool(th.isfinite(loss)):
                     break
@@ -337,6 +339,8 @@ class EnsembleDynamics(DynamicsModel):
                     break
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
+                if not all(bool(th.isfinite(leaf.grad).all()) for leaf in leaves.values() if leaf.grad is not None):
+                    break  # a step along a non-finite gradient would leave non-finite values
                 optimizer.step()
         for name, value in self.prior_kernel.named_parameters():
             value.copy_(parameters[name])
