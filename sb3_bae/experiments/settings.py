@@ -54,9 +54,10 @@ DYNAMICS_SETTINGS: dict[str, dict[str, Any]] = {
     # chains and on Mountain Car (docs/results/chain_screens/README.md).
     # The SVGP's starts from visited states are spread over the visited region, its edges first, instead of drawn
     # uniformly from the dataset (where the agent sat longest gives most of them): Unichain-v0 20/20 (median 80;
-    # 19/20 uniform), Unichain100-v0 18/20 (168; 18/20, 158), Mountain Car 18/20 (292.5; 16/20, 253), U-maze
-    # coverage 0.817 over 15 seeds (0.755), medium maze 8/10 (9/10), noisy-TV chain 11/20 (10/20); the ensemble
-    # lost seeds with it and keeps uniform starts (docs/results/chain_screens/README.md).
+    # 19/20 uniform), Unichain100-v0 18/20 (168; 18/20, 158), Mountain Car 18/20 (292.5; 16/20, 253; both before
+    # the models scaled its velocity change, session 31), U-maze coverage 0.817 over 15 seeds (0.755), medium maze
+    # 8/10 (9/10), noisy-TV chain 11/20 (10/20); the ensemble lost seeds with it and keeps uniform starts
+    # (docs/results/chain_screens/README.md).
     "svgp": {"model_train_steps": 10, "imagined_start_fraction": 0.5, "imagined_start_sampling": "spread"},
     # 20 model steps per real step solved 16/20 noisy-Unichain seeds against 15/20 with 10
     # (docs/results/deep_kernel_tuning.md). The imagination box keeps the default margin 0.5: the wider 1.0
@@ -69,7 +70,8 @@ DYNAMICS_SETTINGS: dict[str, dict[str, Any]] = {
     # off from them: Unichain100-v0 10/20 (6/20 with the divergence), noisy-TV chain 15/20 (13/20), Mountain Car
     # 17/20 (16/20), U-maze coverage 0.680 (0.450), medium maze 5/10 (1/10); but Unichain-v0 14/20 (19/20), where
     # imagined trajectories leak past the chain's first state, whose far side reads as maximally informative, and
-    # Mountain Car at J=5 6/20 (8/20) (docs/results/chain_screens/README.md, session 27).
+    # Mountain Car at J=5 6/20 (8/20) (docs/results/chain_screens/README.md, session 27; the Mountain Car numbers
+    # are from before the models scaled its velocity change, session 31).
     "ensemble": {"imagined_start_fraction": 0.5, "dynamics_kwargs": {"information_measure": "pairwise_kl"}},
 }
 
