@@ -1,7 +1,9 @@
 """
-Predictive mean change, epistemic and aleatoric standard deviation of the velocity at four states, after 100,
-200 and 300 real steps of a BAE run on Mountain Car (the finding of session 31: before the target scaling, BAE
-DK's aleatoric standard deviation was 0.0063-0.03, larger than any velocity change in one step).
+What a BAE run's dynamics model makes of Mountain Car's velocity, after 60, 100, 200 and 300 real steps: the target
+normaliser's standard deviation of each state change, and at four states and two actions the predicted velocity
+change with its epistemic and aleatoric standard deviations (env units). The finding of session 31: before the
+targets had their own scale threshold, the velocity change's standard deviation was 1 (left unscaled) and BAE
+DK's aleatoric standard deviation 0.0063-0.03, more than any velocity change in one step.
 
     OMP_NUM_THREADS=1 python docs/results/mountain_car/noise_probe.py deep_kernel 12
 """
@@ -14,31 +16,25 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_bae.experiments.belief_profile import _learn
 
+STEPS = (60, 100, 200, 300)
+STATES = th.tensor([[-0.5, 0.0], [-0.7, 0.01], [-0.5, 0.015], [-0.3, -0.01]], dtype=th.float32)
 
-class CB(BaseCallback):
-    def _on_step(self):
-        n = self.num_timesteps
-        if n in (100, 200, 300):
-            d = self.model.dynamics
-            obs = th.tensor([[-0.5, 0.0], [-0.7, 0.01], [-0.5, 0.015], [-0.3, -0.01]], dtype=th.float32)
-            for a in (0, 2):
-                acts = th.full((4,), a)
-                with th.no_grad():
-                    out = d.predict(obs, acts)
-                mean, epi, ale = [x.numpy() for x in out[:3]]
-                print(
-                    n,
-                    "a",
-                    a,
-                    "mean dv",
-                    (mean[:, 1] - obs[:, 1].numpy()).round(4),
-                    "epi std",
-                    np.sqrt(epi[:, 1]).round(4),
-                    "ale std",
-                    np.sqrt(ale[:, 1]).round(4),
-                    flush=True,
-                )
+
+class VelocityProbe(BaseCallback):
+    def _on_step(self) -> bool:
+        if self.num_timesteps not in STEPS:
+            return True
+        dynamics = self.model.dynamics
+        print(self.num_timesteps, "target std", dynamics.target_normalizer.std.numpy().round(5), flush=True)
+        for action in (0, 2):
+            with th.no_grad():
+                prediction = dynamics.predict(STATES, th.full((len(STATES),), action))
+            change = (prediction.mean[:, 1] - STATES[:, 1]).numpy().round(4)
+            epistemic = np.sqrt(prediction.epistemic_var[:, 1].numpy()).round(4)
+            aleatoric = np.sqrt(prediction.aleatoric_var[:, 1].numpy()).round(4)
+            print(f"  action {action}: dv {change}, epistemic std {epistemic}, aleatoric std {aleatoric}", flush=True)
         return True
 
 
-_learn("sb3_bae/MountainCarSparse-v0", sys.argv[1], int(sys.argv[2]), 301, CB())
+if __name__ == "__main__":
+    _learn("sb3_bae/MountainCarSparse-v0", sys.argv[1], int(sys.argv[2]), max(STEPS) + 1, VelocityProbe())
