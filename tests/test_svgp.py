@@ -386,6 +386,15 @@ def test_small_state_changes_are_scaled_and_constant_ones_are_not(name: str) -> 
     np.testing.assert_allclose(model.target_normalizer.std[0].item(), change.std(), rtol=1e-3)  # float32 states
     assert model.target_normalizer.std[1].item() == 1.0
     np.testing.assert_allclose(targets[:, 0].std(unbiased=False).item(), 1.0, rtol=1e-5)
+    # A state dimension at 100 whose change is a few float32 steps of it (std about 3e-5, above TARGET_MIN_STD)
+    # stays unscaled as well; the same change next to states of magnitude 1 is scaled.
+    for level, scaled in ((100.0, False), (1.0, True)):
+        jitter = (level + rng.choice([-4e-5, 0.0, 4e-5], size=(200, 1))).astype(np.float32)
+        model = make_dynamics(name, spaces.Box(-1000, 1000, (1,)), spaces.Discrete(2))
+        dataset = model.make_dataset()
+        dataset.add(np.full((200, 1), level, dtype=np.float32), actions, jitter)
+        model.fit(dataset, 0)
+        assert (model.target_normalizer.std[0].item() != 1.0) == scaled, (level, model.target_normalizer.std)
 
 
 def test_small_noiseless_state_changes_are_not_read_as_noise() -> None:

@@ -13,12 +13,16 @@ from sb3_bae.common.optim import adam_kwargs
 from sb3_bae.dynamics.data import ActionEncoder, Normalizer, TransitionDataset, check_finite, check_spaces
 from sb3_bae.exploration.information_gain import gaussian_information_gain
 
-__all__ = ["TARGET_MIN_STD", "DynamicsModel", "Prediction"]
+__all__ = ["TARGET_MIN_STD", "TARGET_ROUNDOFF", "DynamicsModel", "Prediction"]
 
 # Below this standard deviation a target dimension (a state change) is taken as constant and left unscaled. It is
 # far below the inputs' threshold: Mountain Car's velocity changes by at most 0.0035 a step (standard deviation
 # about 0.001), and left in raw units they sat under every model's noise floor, which is set for unit variance.
 TARGET_MIN_STD = 1e-6
+# A state change is also left unscaled below this multiple of the largest magnitude of its state dimension: changes
+# that small are round-off of float32 states (relative resolution 1.2e-7, e.g. a resting body's height at 10),
+# which scaling would turn into a unit-variance target of noise.
+TARGET_ROUNDOFF = 64 * th.finfo(th.float32).eps
 
 
 class Prediction(NamedTuple):
@@ -135,7 +139,8 @@ class DynamicsModel(nn.Module, ABC):
         mask = th.ones(self.input_dim, dtype=th.bool)
         mask[self.obs_dim :] = self.action_encoder.normalize
         self.input_normalizer.fit(raw_inputs, mask)
-        self.target_normalizer.fit(raw_targets)
+        magnitude = raw_inputs[:, : self.obs_dim].abs().amax(dim=0)
+        self.target_normalizer.fit(raw_targets, min_std=(TARGET_ROUNDOFF * magnitude).clamp_min(TARGET_MIN_STD))
 
     def fit(self, dataset: TransitionDataset, n_steps: int) -> float:
         """

@@ -119,7 +119,7 @@ class Normalizer(nn.Module):
         self.register_buffer("std", th.ones(dim))
 
     @th.no_grad()
-    def fit(self, data: th.Tensor, mask: th.Tensor | None = None) -> None:
+    def fit(self, data: th.Tensor, mask: th.Tensor | None = None, min_std: th.Tensor | None = None) -> None:
         """
         Set the statistics to the mean and (population) standard deviation of ``data``; features where
         ``mask`` is False stay unnormalised, and features whose standard deviation is below ``min_std`` are
@@ -127,13 +127,15 @@ class Normalizer(nn.Module):
 
         :param data: ``(n, dim)``
         :param mask: boolean ``(dim,)`` of the features to normalise, all if None
+        :param min_std: a threshold per feature ``(dim,)`` instead of the normaliser's ``min_std``
         """
         data = data.to(th.float64)
         mean = data.mean(0)
         std = data.var(0, unbiased=False).sqrt() if data.shape[0] > 1 else th.ones_like(mean)
         # A (near-)constant feature has no scale to normalise by: left unscaled, since dividing by the floor
         # made a new value 1000x larger (a BNN's information gain overflowed to inf on such an input).
-        std = th.where(std < self.min_std, th.ones_like(std), std)
+        threshold = self.min_std if min_std is None else min_std.to(std)
+        std = th.where(std < threshold, th.ones_like(std), std)
         if mask is not None:
             mask = mask.to(data.device)
             mean = th.where(mask, mean, th.zeros_like(mean))
