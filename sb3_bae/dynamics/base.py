@@ -20,9 +20,9 @@ __all__ = ["TARGET_MIN_STD", "TARGET_ROUNDOFF", "DynamicsModel", "Prediction"]
 # about 0.001), and left in raw units they sat under every model's noise floor, which is set for unit variance.
 TARGET_MIN_STD = 1e-6
 # A state change is also left unscaled below this multiple of the largest magnitude of its state dimension: changes
-# that small are round-off of float32 states (relative resolution 1.2e-7, e.g. a resting body's height at 10),
-# which scaling would turn into a unit-variance target of noise.
-TARGET_ROUNDOFF = 64 * th.finfo(th.float32).eps
+# of a few float32 steps (relative resolution 1.2e-7) are round-off, e.g. of a resting body's height at 10, which
+# scaling would turn into a unit-variance target of noise; a state at 1000 still has its changes of 0.001 scaled.
+TARGET_ROUNDOFF = 8 * th.finfo(th.float32).eps
 
 
 class Prediction(NamedTuple):
