@@ -21,6 +21,8 @@ from sb3_bae.exploration.information_gain import jensen_renyi_divergence
 OBS_1D = spaces.Box(-10.0, 10.0, (1,))
 ACT_1D = spaces.Box(-5.0, 5.0, (1,))
 OBS_2D = spaces.Box(-5.0, 5.0, (2,))
+# Small members with a Fourier prior whose lengthscales come from the evidence.
+EVIDENCE_PRIOR = {"hidden_sizes": (8,), "prior_scale": 1.0, "prior_function": "fourier", "prior_lengthscale": "evidence"}
 
 
 def _gap_data(seed: int = 0, n: int = 100) -> tuple[np.ndarray, np.ndarray]:
@@ -515,8 +517,7 @@ def test_evidence_prior_takes_its_lengthscales_from_the_data():
     # other coordinate irrelevant for that output (a long lengthscale), and each output's prior is then a draw from a
     # unit squared-exponential kernel with its own ARD lengthscales.
     th.manual_seed(0)
-    kwargs = {"hidden_sizes": (8,), "prior_scale": 1.0, "prior_function": "fourier", "prior_lengthscale": "evidence"}
-    model = EnsembleDynamics(OBS_2D, spaces.Discrete(3), n_members=2000, **kwargs)
+    model = EnsembleDynamics(OBS_2D, spaces.Discrete(3), n_members=2000, **EVIDENCE_PRIOR)
     n_features = 2 * PRIOR_FOURIER_FEATURES
     assert model.prior_frequencies.shape == (2000, model.input_dim, n_features)
     rng = np.random.default_rng(0)
@@ -556,7 +557,7 @@ def test_evidence_prior_takes_its_lengthscales_from_the_data():
         scaled = probe / lengthscale[d]
         assert float((empirical - th.exp(-th.cdist(scaled, scaled).pow(2) / 2)).abs().max()) < 0.08
     # A loaded copy has the same prior; "evidence" needs the Fourier prior.
-    copy = EnsembleDynamics(OBS_2D, spaces.Discrete(3), n_members=2000, **kwargs)
+    copy = EnsembleDynamics(OBS_2D, spaces.Discrete(3), n_members=2000, **EVIDENCE_PRIOR)
     copy.load_state_dict(model.state_dict())
     th.testing.assert_close(copy.prior_mean(probe), draws)
     with pytest.raises(ValueError, match="needs prior_function='fourier'"):
@@ -567,8 +568,7 @@ def test_evidence_prior_takes_its_lengthscales_from_the_data():
 
 def test_evidence_fit_keeps_the_last_hyperparameters_whose_evidence_was_finite(monkeypatch):
     th.manual_seed(0)
-    kwargs = {"hidden_sizes": (8,), "prior_scale": 1.0, "prior_function": "fourier", "prior_lengthscale": "evidence"}
-    model = EnsembleDynamics(OBS_2D, spaces.Discrete(3), n_members=3, **kwargs)
+    model = EnsembleDynamics(OBS_2D, spaces.Discrete(3), n_members=3, **EVIDENCE_PRIOR)
     rng = np.random.default_rng(0)
     obs = rng.uniform(-2, 2, (60, 2))
     dataset = model.make_dataset()

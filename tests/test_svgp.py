@@ -369,14 +369,20 @@ def test_max_lengthscale_bounds_the_learned_lengthscales():
     assert bool((lengthscales[1.5] < 1.5).all())
 
 
+def _small_changes(rng: np.random.Generator, obs_dim: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """200 states in [-1, 1], binary actions, and a noiseless change driven by the first state dimension and the
+    action, as small as Mountain Car's velocity change (standard deviation about 5e-4)."""
+    obs = rng.uniform(-1, 1, (200, obs_dim))
+    actions = rng.integers(2, size=200)
+    return obs, actions, 4e-4 * (np.sin(3 * obs[:, 0]) + 2 * actions - 1)
+
+
 @pytest.mark.parametrize("name", ["svgp", "deep_kernel", "ensemble", "bnn", "exact_gp"])
 def test_small_state_changes_are_scaled_and_constant_ones_are_not(name: str) -> None:
     # Mountain Car's velocity changes by at most 0.0035 a step (standard deviation about 0.001): such a target must
     # be scaled to unit variance like any other, while a state dimension that never changes stays unscaled.
     rng = np.random.default_rng(0)
-    obs = rng.uniform(-1, 1, (200, 2))
-    actions = rng.integers(2, size=200)
-    change = 4e-4 * (np.sin(3 * obs[:, 0]) + 2 * actions - 1)
+    obs, actions, change = _small_changes(rng, obs_dim=2)
     next_obs = obs + np.stack([change, np.zeros(200)], axis=1)
     model = make_dynamics(name, spaces.Box(-1, 1, (2,)), spaces.Discrete(2))
     dataset = model.make_dataset()
@@ -402,10 +408,7 @@ def test_small_noiseless_state_changes_are_not_read_as_noise() -> None:
     # of 0.001): the model would predict noise of the size of the whole signal, and imagined trajectories in such a
     # dimension become random walks (BAE DK on Mountain Car, docs/results/mountain_car/README.md).
     th.manual_seed(0)
-    rng = np.random.default_rng(0)
-    obs = rng.uniform(-1, 1, (200, 1))
-    actions = rng.integers(2, size=200)
-    change = 4e-4 * (np.sin(3 * obs[:, 0]) + 2 * actions - 1)
+    obs, actions, change = _small_changes(np.random.default_rng(0), obs_dim=1)
     model = SVGPDynamics(spaces.Box(-1, 1, (1,)), spaces.Discrete(2), n_inducing=32)
     dataset = model.make_dataset()
     dataset.add(obs, actions, obs + change[:, None])
