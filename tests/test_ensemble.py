@@ -607,3 +607,36 @@ def test_evidence_fit_keeps_the_last_hyperparameters_whose_evidence_was_finite(m
     th.testing.assert_close(model.prior_kernel.raw_lengthscale, before)
     with pytest.raises(RuntimeError, match="evidence GP"):
         _ = EnsembleDynamics(OBS_1D, ACT_1D).prior_noise_variance
+
+
+def test_a_fixed_lower_log_variance_bound_stays_put_and_a_learned_one_is_pulled_up_by_outliers():
+    # The learned bound is one number per output: transitions that no member fits (a collision with a wall) pull
+    # it up for every input through the NLL's gradient, 0.5 (1 - e^2 / var) per row at the bound.
+    def one_step(learn: bool, outliers: bool) -> EnsembleDynamics:
+        th.manual_seed(0)
+        model = EnsembleDynamics(OBS_1D, ACT_1D, n_members=3, min_log_var=-4.0, learn_min_log_var=learn)
+        with th.no_grad():
+            # Every member predicts a mean of 0, exact but at the outliers, and a raw log-variance far below the
+            # bound, so that every row's variance is the bound's.
+            model.weights[-1].zero_()
+            model.biases[-1][..., :1].zero_()
+            model.biases[-1][..., 1:].fill_(-30.0)
+        x = np.linspace(-2.0, 2.0, 64)
+        y = np.zeros_like(x)
+        if outliers:
+            y[:4] = [5.0, -5.0, 5.0, -5.0]  # a target mean of 0, so that the other rows stay exact once normalised
+        dataset = model.make_dataset()
+        dataset.add(np.zeros((len(x), 1)), x[:, None], y[:, None])
+        model.fit(dataset, 1)
+        return model
+
+    assert float(one_step(learn=True, outliers=True).min_log_var.detach()) > -4.0
+    assert float(one_step(learn=True, outliers=False).min_log_var.detach()) < -4.0
+    for outliers in (True, False):
+        fixed = one_step(learn=False, outliers=outliers)
+        assert float(fixed.min_log_var) == -4.0 and not fixed.min_log_var.requires_grad
+        assert all(
+            parameter is not fixed.min_log_var for group in fixed.optimizer.param_groups for parameter in group["params"]
+        )
+    with pytest.raises(ValueError, match="learn_min_log_var"):
+        EnsembleDynamics(OBS_1D, ACT_1D, learn_min_log_var=0)

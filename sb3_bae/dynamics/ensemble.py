@@ -73,6 +73,13 @@ class EnsembleDynamics(DynamicsModel):
     :param min_log_var: initial soft lower bound on the log-variance (normalised units)
     :param max_log_var: initial soft upper bound on the log-variance (normalised units)
     :param log_var_bound_coef: weight of the penalty that keeps the learned bounds tight
+    :param learn_min_log_var: whether the soft lower bound on the log-variance is learned (PETS) or stays at
+        ``min_log_var``. The learned bound is one number per output, shared by every input, so the penalty pushes it
+        up and the NLL of every transition pulls on it: a few transitions that no member fits, such as a collision
+        with a wall, pull it up for all inputs, and then no member can predict a small variance anywhere (on the
+        U-maze the bound of the velocity's log-variance rose from -10 to -1 within 1000 steps, a noise standard
+        deviation above the typical velocity change; ``docs/results/chain_screens/README.md``, session 32). With a
+        fixed bound the members' own variance heads carry the variance, high where they misfit and low elsewhere
     :param activation: hidden activation (module class); SiLU (swish) as in PETS and MAX
     :param information_measure: how the members' disagreement becomes an information gain, one of
         ``MIXTURE_INFORMATION_MEASURES`` (``sb3_bae.exploration.information_gain.mixture_information``):
@@ -147,6 +154,7 @@ class EnsembleDynamics(DynamicsModel):
         min_log_var: float = -10.0,
         max_log_var: float = 0.5,
         log_var_bound_coef: float = 0.01,
+        learn_min_log_var: bool = True,
         activation: type[nn.Module] = nn.SiLU,
         information_measure: str = "jensen_renyi",
         member_sampling: str = "step",
@@ -163,6 +171,8 @@ class EnsembleDynamics(DynamicsModel):
             raise ValueError(f"batch_size must be positive, got {batch_size}")
         if weight_decay < 0:
             raise ValueError(f"weight_decay must be non-negative, got {weight_decay}")
+        if not isinstance(learn_min_log_var, bool):
+            raise ValueError(f"learn_min_log_var must be True or False, got {learn_min_log_var!r}")
         if not min_log_var < max_log_var:
             raise ValueError(f"min_log_var ({min_log_var}) must be below max_log_var ({max_log_var})")
         if information_measure not in MIXTURE_INFORMATION_MEASURES:
@@ -249,7 +259,8 @@ class EnsembleDynamics(DynamicsModel):
             for parameter in [*self.prior_kernel.parameters(), self.prior_raw_noise]:
                 parameter.requires_grad_(False)
         self.max_log_var = nn.Parameter(th.full((self.obs_dim,), float(max_log_var)))
-        self.min_log_var = nn.Parameter(th.full((self.obs_dim,), float(min_log_var)))
+        self.min_log_var = nn.Parameter(th.full((self.obs_dim,), float(min_log_var)), requires_grad=learn_min_log_var)
+        self.learn_min_log_var = learn_min_log_var
         # log of the members' mean squared training error per output (normalised units); -inf: no floor yet.
         self.register_buffer("residual_log_var", th.full((self.obs_dim,), -math.inf))
         # "local_residual": the normalised training inputs and the members' mean squared error at each, (N, .);
