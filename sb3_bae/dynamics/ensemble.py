@@ -77,9 +77,9 @@ class EnsembleDynamics(DynamicsModel):
         ``min_log_var``. The learned bound is one number per output, shared by every input, so the penalty pushes it
         up and the NLL of every transition pulls on it: a few transitions that no member fits, such as a collision
         with a wall, pull it up for all inputs, and then no member can predict a small variance anywhere (on the
-        U-maze the bound of the velocity's log-variance rose from -10 to -1 within 1000 steps, a noise standard
-        deviation above the typical velocity change; ``docs/results/chain_screens/README.md``, session 32). With a
-        fixed bound the members' own variance heads carry the variance, high where they misfit and low elsewhere
+        U-maze the bound of the x-velocity's log-variance rose from -10 to -0.98 within 1000 steps, a noise standard
+        deviation above the median velocity change; ``docs/results/ensemble_variance/README.md``). With a fixed
+        bound the members' own variance heads carry the variance, high where they misfit and low elsewhere
     :param activation: hidden activation (module class); SiLU (swish) as in PETS and MAX
     :param information_measure: how the members' disagreement becomes an information gain, one of
         ``MIXTURE_INFORMATION_MEASURES`` (``sb3_bae.exploration.information_gain.mixture_information``):

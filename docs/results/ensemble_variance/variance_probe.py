@@ -1,7 +1,8 @@
 """
 What BAE DeepEns's members believe about the noise of each state dimension, at chosen real steps of one run.
 
-For every real transition in the dataset so far it prints, per state dimension: the size of the real state change,
+For every real transition in the dataset so far it prints, per state dimension: the size of the real state change
+(and the largest),
 the aleatoric and epistemic standard deviations the ensemble predicts for it (env units), and the error of the
 members' mean; then each member's median log-variance over the data and the soft bounds on it (normalised units).
 On noiseless dynamics (every env here) a well-fitted model predicts an aleatoric standard deviation far below the
@@ -50,7 +51,9 @@ def main() -> None:
         with th.no_grad():
             _, log_var = dynamics(inputs)  # (members, n, d), before any prediction floor
         print(f"step {step} ({len(obs)} transitions)")
-        print(f"  |real change|       {quantiles((next_obs - obs).abs())}")
+        change = (next_obs - obs).abs()
+        largest = " ".join(f"{value:.2g}" for value in change.max(0).values.tolist())
+        print(f"  |real change|       {quantiles(change)}  largest {largest}")
         print(f"  aleatoric std       {quantiles(prediction.aleatoric_var.sqrt())}")
         print(f"  epistemic std       {quantiles(prediction.epistemic_var.sqrt())}")
         print(f"  |error of the mean| {quantiles((prediction.mean - next_obs).abs())}")
