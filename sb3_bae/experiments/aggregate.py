@@ -12,6 +12,7 @@ Command line (reads ``<suite>/runs.jsonl``, writes ``results.md`` and one ``<env
 """
 
 import argparse
+import collections
 import dataclasses
 import os
 import sys
@@ -21,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from sb3_bae.experiments.methods import method_label
+from sb3_bae.experiments.provenance import describe_platform
 from sb3_bae.experiments.results import RunResult, load_results, mc_standard_error
 
 __all__ = [
@@ -38,6 +40,7 @@ __all__ = [
     "markdown_report",
     "markdown_table",
     "pad_curve",
+    "platform_summary",
     "plot_env",
     "plot_visits",
     "pooled_visits",
@@ -389,6 +392,21 @@ def tv_fractions(results: Iterable[RunResult]) -> dict[tuple[str, str], float]:
     return fractions
 
 
+def platform_summary(results: Iterable[RunResult]) -> str:
+    """
+    Where the runs were made, for the report: each platform with its number of runs (those written before it was
+    recorded counted apart). Runs repeat bit for bit only on their own platform.
+
+    :param results: runs
+    :return: Markdown (empty without runs)
+    """
+    counts = collections.Counter(describe_platform(r.platform) if r.platform else "not recorded" for r in results)
+    if not counts:
+        return ""
+    parts = [f"{where}: {count} run{'s' if count > 1 else ''}" for where, count in counts.most_common()]
+    return "\nMade on " + "; ".join(parts) + ".\n"
+
+
 def markdown_report(results: Iterable[RunResult]) -> str:
     """
     The page ``results.md``: a title naming the envs, the table (``markdown_table``) and each env's plot.
@@ -408,7 +426,7 @@ def markdown_report(results: Iterable[RunResult]) -> str:
         lines = ["| env | method | fraction of steps in the TV state |", "|---|---|---|"]
         lines += [f"| {env_id} | {method_label(method)} | {fraction:.3f} |" for (env_id, method), fraction in tv.items()]
         plots += "\n" + "\n".join(lines) + "\n"
-    return f"# Results: {', '.join(groups)}\n\n{markdown_table(results)}{plots}"
+    return f"# Results: {', '.join(groups)}\n\n{markdown_table(results)}{plots}{platform_summary(results)}"
 
 
 def aggregate(results: Iterable[RunResult], report_dir: str | os.PathLike) -> list[Path]:

@@ -90,6 +90,8 @@ class RunResult:
     :param stop_at_goal: whether the run ended at the first step that reached the goal
     :param visits: how often the run observed each cell of its coverage tracker (the reset state and every
         step's state; empty in results written before it was recorded)
+    :param platform: where the run was made (``sb3_bae.experiments.provenance.platform_info``: versions, CPU,
+        commit; empty in results written before it was recorded). Runs repeat bit for bit only on the same one
     """
 
     method: str
@@ -107,6 +109,7 @@ class RunResult:
     method_kwargs: dict[str, Any] = dataclasses.field(default_factory=dict)
     stop_at_goal: bool = False
     visits: list[int] = dataclasses.field(default_factory=list)
+    platform: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     @property
     def key(self) -> str:

@@ -12,6 +12,7 @@ from typing import Any
 import gymnasium as gym
 
 from sb3_bae.experiments.methods import Runner, get_method
+from sb3_bae.experiments.provenance import platform_info
 from sb3_bae.experiments.results import RunResult
 from sb3_bae.metrics import CoverageCallback, make_coverage_tracker
 
@@ -89,4 +90,5 @@ def run_single(
         method_kwargs=dict(method_kwargs),
         stop_at_goal=stop_at_goal,
         visits=callback.tracker.visit_counts.tolist(),
+        platform=platform_info(),
     )
