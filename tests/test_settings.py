@@ -32,24 +32,34 @@ def test_the_experiments_spread_the_gps_starts_from_visited_states():
         assert (model.imagined_start_fraction, model.imagined_start_sampling) == (fraction, sampling), dynamics
 
 
+ENSEMBLE_KWARGS = {
+    "information_measure": "pairwise_kl",
+    "variance_floor": "residual",
+    "prior_scale": 1.0,
+    "prior_function": "fourier",
+    "prior_lengthscale": 1.0,
+}
+
+
 def test_nested_overrides_update_the_models_own_kwargs():
     env_id = "sb3_bae/Unichain-v0"
-    assert bae_settings(env_id, "ensemble")["dynamics_kwargs"] == {"information_measure": "pairwise_kl"}
-    merged = bae_settings(env_id, "ensemble", dynamics_kwargs={"prior_scale": 1.0})["dynamics_kwargs"]
-    assert merged == {"information_measure": "pairwise_kl", "prior_scale": 1.0}
+    assert bae_settings(env_id, "ensemble")["dynamics_kwargs"] == ENSEMBLE_KWARGS
+    merged = bae_settings(env_id, "ensemble", dynamics_kwargs={"prior_scale": 0.5})["dynamics_kwargs"]
+    assert merged == {**ENSEMBLE_KWARGS, "prior_scale": 0.5}
     paper = bae_settings(env_id, "ensemble", dynamics_kwargs={"information_measure": "jensen_renyi"})
-    assert paper["dynamics_kwargs"] == {"information_measure": "jensen_renyi"}
-    assert DYNAMICS_SETTINGS["ensemble"]["dynamics_kwargs"] == {"information_measure": "pairwise_kl"}  # not modified
+    assert paper["dynamics_kwargs"] == {**ENSEMBLE_KWARGS, "information_measure": "jensen_renyi"}
+    assert DYNAMICS_SETTINGS["ensemble"]["dynamics_kwargs"] == ENSEMBLE_KWARGS  # not modified
     assert bae_settings(env_id, "svgp", dynamics_kwargs={"n_inducing": 8})["dynamics_kwargs"] == {"n_inducing": 8}
     assert bae_settings(env_id, "ensemble", dynamics_kwargs=None)["dynamics_kwargs"] is None  # the model's own defaults
     # The tables' nested dicts are never handed out: changing a result cannot change the next run's settings
     settings = bae_settings(env_id, "ensemble")
     settings["dynamics_kwargs"]["information_measure"] = "jensen_renyi"
-    assert bae_settings(env_id, "ensemble")["dynamics_kwargs"] == {"information_measure": "pairwise_kl"}
+    assert bae_settings(env_id, "ensemble")["dynamics_kwargs"] == ENSEMBLE_KWARGS
 
 
-def test_the_experiments_ensemble_uses_the_pairwise_kl_estimate():
-    # BAE DeepEns's final measure (docs/results/chain_screens/README.md, session 27)
+def test_the_experiments_ensemble_settings():
+    # BAE DeepEns's final settings (docs/results/chain_screens/README.md, sessions 27 and 34): the pairwise-KL
+    # estimate, GP-draw priors, the residual variance floor and the planner's entropy floor
     from stable_baselines3.common.env_util import make_vec_env
 
     from sb3_bae.experiments.methods_bae import make_bae
@@ -57,6 +67,9 @@ def test_the_experiments_ensemble_uses_the_pairwise_kl_estimate():
     env_id = "sb3_bae/Unichain-v0"
     model = make_bae(make_vec_env(env_id, n_envs=1, seed=0), env_id, "ensemble", seed=0)
     assert model.dynamics.information_measure == "pairwise_kl"
+    assert (model.dynamics.variance_floor, model.dynamics.prior_scale) == ("residual", 1.0)
+    assert (model.dynamics.prior_function, model.dynamics.prior_lengthscale) == ("fourier", 1.0)
+    assert model.planning_min_entropy == 0.3
     paper_measure = {"information_measure": "jensen_renyi"}
     paper = make_bae(make_vec_env(env_id, n_envs=1, seed=0), env_id, "ensemble", seed=0, dynamics_kwargs=paper_measure)
-    assert paper.dynamics.information_measure == "jensen_renyi"
+    assert paper.dynamics.information_measure == "jensen_renyi" and paper.dynamics.prior_function == "fourier"

@@ -400,11 +400,14 @@ def platform_summary(results: Iterable[RunResult]) -> str:
     :param results: runs
     :return: Markdown (empty without runs)
     """
-    counts = collections.Counter(describe_platform(r.platform) if r.platform else "not recorded" for r in results)
+    counts = collections.Counter(describe_platform(r.platform) if r.platform else None for r in results)
     if not counts:
         return ""
-    parts = [f"{where}: {count} run{'s' if count > 1 else ''}" for where, count in counts.most_common()]
-    return "\nMade on " + "; ".join(parts) + ".\n"
+    parts = [
+        f"{where or 'not recorded (made before runs recorded it)'}: {count} run{'s' if count > 1 else ''}"
+        for where, count in counts.most_common()
+    ]
+    return "\nWhere the runs were made: " + "; ".join(parts) + ".\n"
 
 
 def markdown_report(results: Iterable[RunResult]) -> str:

@@ -67,12 +67,26 @@ DYNAMICS_SETTINGS: dict[str, dict[str, Any]] = {
     "deep_kernel": {"model_train_steps": 20},
     # The ensemble's gain is the pairwise-KL estimate of the mutual information (never negative) instead of the
     # paper's order-2 Jensen-Renyi divergence, which goes negative beyond the visited states and walls imagination
-    # off from them: Unichain100-v0 10/20 (6/20 with the divergence), noisy-TV chain 15/20 (13/20), Mountain Car
-    # 17/20 (16/20), U-maze coverage 0.680 (0.450), medium maze 5/10 (1/10); but Unichain-v0 14/20 (19/20), where
-    # imagined trajectories leak past the chain's first state, whose far side reads as maximally informative, and
-    # Mountain Car at J=5 6/20 (8/20) (docs/results/chain_screens/README.md, session 27; the Mountain Car numbers
-    # are from before the models scaled its velocity change, session 31).
-    "ensemble": {"imagined_start_fraction": 0.5, "dynamics_kwargs": {"information_measure": "pairwise_kl"}},
+    # off from them (U-maze coverage 0.680 against 0.450, medium maze 5/10 against 1/10; session 27).
+    # Each member's mean carries a randomised prior drawn from a GP (random Fourier features, lengthscale 1), so
+    # that the members disagree at the data's edge instead of extrapolating alike past it; every prediction's
+    # variance is at least the members' mean squared error on the data (so that noiseless, well-fitted transitions
+    # keep no gain); and the planner's entropy stays above 0.3 of its start's. Against the pairwise-KL estimate
+    # alone: U-maze coverage 0.785 (0.680) over 15 seeds, medium maze 8/10 (5/10), Unichain-v0 16/20 (14/20),
+    # Unichain100-v0 11/20 (10/20), Mountain Car 19/20 (18/20), at J=5 5/20 (3/20); but the noisy-TV chain 10/20
+    # (14/20 on the same machine) (docs/results/chain_screens/README.md, session 34, with the settings screened
+    # on the way).
+    "ensemble": {
+        "imagined_start_fraction": 0.5,
+        "planning_min_entropy": 0.3,
+        "dynamics_kwargs": {
+            "information_measure": "pairwise_kl",
+            "variance_floor": "residual",
+            "prior_scale": 1.0,
+            "prior_function": "fourier",
+            "prior_lengthscale": 1.0,
+        },
+    },
 }
 
 # Keyword arguments whose values are dicts of their own: an override updates them key by key

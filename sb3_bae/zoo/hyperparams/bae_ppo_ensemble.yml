@@ -10,8 +10,13 @@ sb3_bae/Unichain-v0:
   model_train_steps: 50
   gamma: 0.99
   imagined_start_fraction: 0.5
+  planning_min_entropy: 0.3
   dynamics_kwargs:
     information_measure: pairwise_kl
+    variance_floor: residual
+    prior_scale: 1.0
+    prior_function: fourier
+    prior_lengthscale: 1.0
   learning_starts: 10
   n_imagined: 10
   horizon: 200
@@ -28,8 +33,13 @@ sb3_bae/Unichain100-v0:
   model_train_steps: 50
   gamma: 0.99
   imagined_start_fraction: 0.5
+  planning_min_entropy: 0.3
   dynamics_kwargs:
     information_measure: pairwise_kl
+    variance_floor: residual
+    prior_scale: 1.0
+    prior_function: fourier
+    prior_lengthscale: 1.0
   learning_starts: 10
   n_imagined: 10
   horizon: 200
@@ -46,8 +56,13 @@ sb3_bae/UnichainTV-v0:
   model_train_steps: 50
   gamma: 0.99
   imagined_start_fraction: 0.5
+  planning_min_entropy: 0.3
   dynamics_kwargs:
     information_measure: pairwise_kl
+    variance_floor: residual
+    prior_scale: 1.0
+    prior_function: fourier
+    prior_lengthscale: 1.0
   learning_starts: 10
   n_imagined: 10
   horizon: 200
@@ -64,8 +79,13 @@ sb3_bae/MountainCarSparse-v0:
   model_train_steps: 50
   gamma: 0.99
   imagined_start_fraction: 0.5
+  planning_min_entropy: 0.3
   dynamics_kwargs:
     information_measure: pairwise_kl
+    variance_floor: residual
+    prior_scale: 1.0
+    prior_function: fourier
+    prior_lengthscale: 1.0
   learning_starts: 50
   n_imagined: 10
   horizon: 100
@@ -82,8 +102,13 @@ sb3_bae/PointUMaze-v0:
   model_train_steps: 50
   gamma: 0.99
   imagined_start_fraction: 0.5
+  planning_min_entropy: 0.3
   dynamics_kwargs:
     information_measure: pairwise_kl
+    variance_floor: residual
+    prior_scale: 1.0
+    prior_function: fourier
+    prior_lengthscale: 1.0
   learning_starts: 500
   n_imagined: 10
   horizon: 20
@@ -100,8 +125,13 @@ sb3_bae/PointUMaze-v1:
   model_train_steps: 50
   gamma: 0.99
   imagined_start_fraction: 0.5
+  planning_min_entropy: 0.3
   dynamics_kwargs:
     information_measure: pairwise_kl
+    variance_floor: residual
+    prior_scale: 1.0
+    prior_function: fourier
+    prior_lengthscale: 1.0
   learning_starts: 500
   n_imagined: 10
   horizon: 20
@@ -118,8 +148,13 @@ sb3_bae/PointMediumMaze-v0:
   model_train_steps: 50
   gamma: 0.99
   imagined_start_fraction: 0.5
+  planning_min_entropy: 0.3
   dynamics_kwargs:
     information_measure: pairwise_kl
+    variance_floor: residual
+    prior_scale: 1.0
+    prior_function: fourier
+    prior_lengthscale: 1.0
   learning_starts: 500
   n_imagined: 10
   horizon: 20
@@ -136,8 +171,13 @@ sb3_bae/PointOpenMediumMaze-v0:
   model_train_steps: 50
   gamma: 0.99
   imagined_start_fraction: 0.5
+  planning_min_entropy: 0.3
   dynamics_kwargs:
     information_measure: pairwise_kl
+    variance_floor: residual
+    prior_scale: 1.0
+    prior_function: fourier
+    prior_lengthscale: 1.0
   learning_starts: 500
   n_imagined: 10
   horizon: 20
