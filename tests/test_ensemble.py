@@ -464,6 +464,39 @@ def test_fourier_prior_is_a_draw_from_the_squared_exponential_kernel():
         EnsembleDynamics(OBS_1D, ACT_1D, prior_function="fourier")
 
 
+def test_fourier_prior_can_be_smoother_along_the_state_than_along_the_action():
+    fourier = {"n_members": 2000, "hidden_sizes": (8,), "prior_scale": 1.0, "prior_function": "fourier"}
+    th.manual_seed(0)
+    default = EnsembleDynamics(OBS_2D, spaces.Discrete(3), prior_lengthscale=0.7, **fourier)
+    th.manual_seed(0)
+    same = EnsembleDynamics(OBS_2D, spaces.Discrete(3), prior_lengthscale=0.7, prior_state_lengthscale=None, **fourier)
+    th.manual_seed(0)
+    model = EnsembleDynamics(OBS_2D, spaces.Discrete(3), prior_lengthscale=0.7, prior_state_lengthscale=3.0, **fourier)
+    # None is the default, bit for bit; otherwise the same draws, rescaled along the state's inputs only
+    th.testing.assert_close(same.prior_frequencies, default.prior_frequencies, rtol=0, atol=0)
+    th.testing.assert_close(model.prior_frequencies[:, :2] * 3.0, default.prior_frequencies[:, :2] * 0.7)
+    th.testing.assert_close(model.prior_frequencies[:, 2:], default.prior_frequencies[:, 2:], rtol=0, atol=0)
+    # Closed form: the covariance over members is the product kernel with the two lengthscales
+    inputs = th.randn(6, model.input_dim)
+    draws = model.prior_mean(inputs)[..., 0]
+    empirical = draws.T @ draws / draws.shape[0]
+    state, action = inputs[:, :2], inputs[:, 2:]
+    kernel = th.exp(-th.cdist(state, state).pow(2) / (2 * 3.0**2) - th.cdist(action, action).pow(2) / (2 * 0.7**2))
+    assert float((empirical - kernel).abs().max()) < 0.08
+    # The same action one state-spread away: nearly the same prior value (correlation exp(-1/18) = 0.95)
+    here, there = th.zeros(1, model.input_dim), th.zeros(1, model.input_dim)
+    there[0, 0] = 1.0
+    assert float((model.prior_mean(here) - model.prior_mean(there)).pow(2).mean()) < 0.2  # 2 (1 - 0.95) = 0.11
+    for bad in ({"prior_state_lengthscale": 0.0}, {"prior_state_lengthscale": True}):
+        with pytest.raises(ValueError, match="prior_state_lengthscale"):
+            EnsembleDynamics(OBS_1D, ACT_1D, prior_scale=1.0, prior_function="fourier", **bad)
+    with pytest.raises(ValueError, match="needs prior_function='fourier'"):
+        EnsembleDynamics(OBS_1D, ACT_1D, prior_scale=1.0, prior_state_lengthscale=2.0)
+    with pytest.raises(ValueError, match="needs prior_function='fourier'"):
+        evidence = {"prior_function": "fourier", "prior_lengthscale": "evidence"}
+        EnsembleDynamics(OBS_1D, ACT_1D, prior_scale=1.0, prior_state_lengthscale=2.0, **evidence)
+
+
 def test_local_residual_floor_is_the_training_error_of_the_nearest_inputs():
     # Noiseless targets, smooth on one half of the inputs and rough on the other: the members fit the rough half
     # worse, and the local floor there is higher than on the smooth half.

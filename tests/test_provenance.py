@@ -47,6 +47,7 @@ def test_a_run_records_where_it_was_made_and_old_lines_still_load():
     assert RunResult.from_dict(older).platform == {}
     # The report says where its runs were made, and counts the older runs apart
     summary = platform_summary([result, result, RunResult.from_dict(older)])
-    assert f"{describe_platform(result.platform)}: 2 runs" in summary and "not recorded (made before runs recorded it): 1 run." in summary
+    assert f"{describe_platform(result.platform)}: 2 runs" in summary
+    assert "not recorded (made before runs recorded it): 1 run." in summary
     assert platform_summary([result]).strip() in markdown_report([result])
     assert platform_summary([]) == ""

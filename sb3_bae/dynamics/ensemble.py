@@ -138,6 +138,12 @@ class EnsembleDynamics(DynamicsModel):
         data within a fit (measured on Unichain100-v0). A fixed lengthscale is the same in every direction, so an
         action never taken in a visited state stays uncertain however alike the data say the states are; with the
         evidence's lengthscales the members disagree where a GP fitted to the data would be uncertain
+    :param prior_state_lengthscale: the ``"fourier"`` prior's lengthscale along the observation inputs, where it
+        should differ from ``prior_lengthscale`` (which then holds along the action inputs only); ``None``: the
+        same. A move that does not depend on where it is made (a chain's step, free motion in a maze) is learned
+        everywhere from a few places, and a prior that decorrelates within one standard deviation of the visited
+        states makes every unvisited (state, action) pair read as new instead; a longer lengthscale along the
+        state keeps the prior's disagreement for actions never taken near there at all
     """
 
     def __init__(
@@ -163,6 +169,7 @@ class EnsembleDynamics(DynamicsModel):
         prediction_min_log_var: float | None = None,
         prior_function: str = "mlp",
         prior_lengthscale: float | str = 1.0,
+        prior_state_lengthscale: float | None = None,
     ) -> None:
         super().__init__(observation_space, action_space, learning_rate=learning_rate)
         if n_members < 1:
@@ -193,6 +200,14 @@ class EnsembleDynamics(DynamicsModel):
             raise ValueError(f"prior_lengthscale must be a finite positive number or 'evidence', got {prior_lengthscale!r}")
         if evidence and prior_function != "fourier":
             raise ValueError("prior_lengthscale='evidence' needs prior_function='fourier'")
+        if prior_state_lengthscale is not None:
+            state_ok = isinstance(prior_state_lengthscale, numbers.Real) and 0 < prior_state_lengthscale < math.inf
+            if isinstance(prior_state_lengthscale, bool) or not state_ok:
+                raise ValueError(
+                    f"prior_state_lengthscale must be a finite positive number or None, got {prior_state_lengthscale!r}"
+                )
+            if prior_function != "fourier" or evidence:
+                raise ValueError("prior_state_lengthscale needs prior_function='fourier' and a fixed prior_lengthscale")
         if prior_function != "mlp" and prior_scale == 0:
             raise ValueError(f"prior_function={prior_function!r} needs prior_scale > 0 (0: no prior at all)")
         self.n_members = n_members
@@ -203,6 +218,7 @@ class EnsembleDynamics(DynamicsModel):
         self.prior_scale = float(prior_scale)
         self.prior_function = prior_function
         self.prior_lengthscale: float | str = "evidence" if evidence else float(prior_lengthscale)
+        self.prior_state_lengthscale = None if prior_state_lengthscale is None else float(prior_state_lengthscale)
         # The member of each imagined trajectory, drawn at the first step of a frozen block (trajectory sampling).
         self._trajectory_members: th.Tensor | None = None
         # ``(weight, bias)`` per layer, read out of the parameter lists once per frozen block (the imagined step).
@@ -234,7 +250,7 @@ class EnsembleDynamics(DynamicsModel):
             # E[f(x) f(x')] tends to exp(-|x - x'|^2 / (2 l^2)) as F grows.
             if not evidence:
                 shape = (self.n_members, self.input_dim, PRIOR_FOURIER_FEATURES)
-                self.register_buffer("prior_frequencies", th.randn(shape) / self.prior_lengthscale)
+                self.register_buffer("prior_frequencies", th.randn(shape) / self._prior_lengthscales()[:, None])
                 self.register_buffer("prior_phases", 2 * math.pi * th.rand(self.n_members, 1, PRIOR_FOURIER_FEATURES))
                 amplitudes = th.randn(self.n_members, PRIOR_FOURIER_FEATURES, self.obs_dim)
                 self.register_buffer("prior_amplitudes", amplitudes * math.sqrt(2 / PRIOR_FOURIER_FEATURES))
@@ -288,6 +304,14 @@ class EnsembleDynamics(DynamicsModel):
         log_var = self.max_log_var - nn.functional.softplus(self.max_log_var - raw_log_var)
         log_var = self.min_log_var + nn.functional.softplus(log_var - self.min_log_var)
         return mean, log_var
+
+    def _prior_lengthscales(self) -> th.Tensor:
+        """The fixed Fourier prior's lengthscale per input, ``(input_dim,)``: the state's, then the action's."""
+        assert isinstance(self.prior_lengthscale, float)
+        lengthscales = th.full((self.input_dim,), self.prior_lengthscale)
+        if self.prior_state_lengthscale is not None:
+            lengthscales[: self.obs_dim] = self.prior_state_lengthscale
+        return lengthscales
 
     def prior_mean(self, inputs: th.Tensor) -> th.Tensor:
         """
