@@ -467,13 +467,14 @@ def test_fourier_prior_is_a_draw_from_the_squared_exponential_kernel():
 def test_fourier_prior_can_be_smoother_along_the_state_than_along_the_action():
     fourier = {"n_members": 2000, "hidden_sizes": (8,), "prior_scale": 1.0, "prior_function": "fourier"}
     th.manual_seed(0)
+    unit = EnsembleDynamics(OBS_2D, spaces.Discrete(3), prior_lengthscale=1.0, **fourier)
+    th.manual_seed(0)
     default = EnsembleDynamics(OBS_2D, spaces.Discrete(3), prior_lengthscale=0.7, **fourier)
     th.manual_seed(0)
-    same = EnsembleDynamics(OBS_2D, spaces.Discrete(3), prior_lengthscale=0.7, prior_state_lengthscale=None, **fourier)
-    th.manual_seed(0)
     model = EnsembleDynamics(OBS_2D, spaces.Discrete(3), prior_lengthscale=0.7, prior_state_lengthscale=3.0, **fourier)
-    # None is the default, bit for bit; otherwise the same draws, rescaled along the state's inputs only
-    th.testing.assert_close(same.prior_frequencies, default.prior_frequencies, rtol=0, atol=0)
+    # Without it the draws are the unit draws divided by the lengthscale, as before the option, bit for bit;
+    # with it the same draws, rescaled along the state's inputs only
+    assert th.equal(default.prior_frequencies, unit.prior_frequencies / 0.7)
     th.testing.assert_close(model.prior_frequencies[:, :2] * 3.0, default.prior_frequencies[:, :2] * 0.7)
     th.testing.assert_close(model.prior_frequencies[:, 2:], default.prior_frequencies[:, 2:], rtol=0, atol=0)
     # Closed form: the covariance over members is the product kernel with the two lengthscales
@@ -487,7 +488,8 @@ def test_fourier_prior_can_be_smoother_along_the_state_than_along_the_action():
     here, there = th.zeros(1, model.input_dim), th.zeros(1, model.input_dim)
     there[0, 0] = 1.0
     assert float((model.prior_mean(here) - model.prior_mean(there)).pow(2).mean()) < 0.2  # 2 (1 - 0.95) = 0.11
-    for bad in ({"prior_state_lengthscale": 0.0}, {"prior_state_lengthscale": True}):
+    for value in (0.0, -1.0, math.inf, True, "evidence"):
+        bad = {"prior_state_lengthscale": value}
         with pytest.raises(ValueError, match="prior_state_lengthscale"):
             EnsembleDynamics(OBS_1D, ACT_1D, prior_scale=1.0, prior_function="fourier", **bad)
     with pytest.raises(ValueError, match="needs prior_function='fourier'"):

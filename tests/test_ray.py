@@ -102,6 +102,7 @@ def load_runs(path: Path) -> list[dict]:
         for field in TIMING_FIELDS:
             run.pop(field)
         run["extras"] = {key: value for key, value in run["extras"].items() if not key.startswith("time_")}
+        run.pop("platform", None)  # each process's own record (its git call may time out under load)
         runs.append(run)
     return sorted(runs, key=lambda run: (run["method"], run["env_id"], run["seed"]))
 

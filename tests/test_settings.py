@@ -46,8 +46,8 @@ def test_nested_overrides_update_the_models_own_kwargs():
     assert bae_settings(env_id, "ensemble")["dynamics_kwargs"] == ENSEMBLE_KWARGS
     merged = bae_settings(env_id, "ensemble", dynamics_kwargs={"prior_scale": 0.5})["dynamics_kwargs"]
     assert merged == {**ENSEMBLE_KWARGS, "prior_scale": 0.5}
-    paper = bae_settings(env_id, "ensemble", dynamics_kwargs={"information_measure": "jensen_renyi"})
-    assert paper["dynamics_kwargs"] == {**ENSEMBLE_KWARGS, "information_measure": "jensen_renyi"}
+    jensen_renyi = bae_settings(env_id, "ensemble", dynamics_kwargs={"information_measure": "jensen_renyi"})
+    assert jensen_renyi["dynamics_kwargs"] == {**ENSEMBLE_KWARGS, "information_measure": "jensen_renyi"}
     assert DYNAMICS_SETTINGS["ensemble"]["dynamics_kwargs"] == ENSEMBLE_KWARGS  # not modified
     assert bae_settings(env_id, "svgp", dynamics_kwargs={"n_inducing": 8})["dynamics_kwargs"] == {"n_inducing": 8}
     assert bae_settings(env_id, "ensemble", dynamics_kwargs=None)["dynamics_kwargs"] is None  # the model's own defaults
@@ -70,6 +70,7 @@ def test_the_experiments_ensemble_settings():
     assert (model.dynamics.variance_floor, model.dynamics.prior_scale) == ("residual", 1.0)
     assert (model.dynamics.prior_function, model.dynamics.prior_lengthscale) == ("fourier", 1.0)
     assert model.planning_min_entropy == 0.3
-    paper_measure = {"information_measure": "jensen_renyi"}
-    paper = make_bae(make_vec_env(env_id, n_envs=1, seed=0), env_id, "ensemble", seed=0, dynamics_kwargs=paper_measure)
-    assert paper.dynamics.information_measure == "jensen_renyi" and paper.dynamics.prior_function == "fourier"
+    divergence = {"information_measure": "jensen_renyi"}
+    jensen_renyi = make_bae(make_vec_env(env_id, n_envs=1, seed=0), env_id, "ensemble", seed=0, dynamics_kwargs=divergence)
+    # An override changes that one entry: the paper's measure, with this package's priors and floors
+    assert jensen_renyi.dynamics.information_measure == "jensen_renyi" and jensen_renyi.dynamics.prior_function == "fourier"

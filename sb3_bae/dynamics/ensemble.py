@@ -135,15 +135,17 @@ class EnsembleDynamics(DynamicsModel):
         (type-II maximum likelihood, refitted at every ``fit``: ``EVIDENCE_STEPS`` Adam steps on at most
         ``EVIDENCE_POINTS`` transitions), as the GP dynamics models learn theirs. The fitted outputscale is not
         used: on noiseless data it grows to 10 or more, and the members then cannot cancel their priors on the
-        data within a fit (measured on Unichain100-v0). A fixed lengthscale is the same in every direction, so an
-        action never taken in a visited state stays uncertain however alike the data say the states are; with the
+        data within a fit (measured on Unichain100-v0). A fixed lengthscale is the same in every direction (unless
+        ``prior_state_lengthscale`` sets the state's apart), so an action never taken in a visited state stays
+        uncertain however alike the data say the states are; with the
         evidence's lengthscales the members disagree where a GP fitted to the data would be uncertain
-    :param prior_state_lengthscale: the ``"fourier"`` prior's lengthscale along the observation inputs, where it
-        should differ from ``prior_lengthscale`` (which then holds along the action inputs only); ``None``: the
-        same. A move that does not depend on where it is made (a chain's step, free motion in a maze) is learned
-        everywhere from a few places, and a prior that decorrelates within one standard deviation of the visited
-        states makes every unvisited (state, action) pair read as new instead; a longer lengthscale along the
-        state keeps the prior's disagreement for actions never taken near there at all
+    :param prior_state_lengthscale: the ``"fourier"`` prior's lengthscale along the observation inputs (normalised
+        units, as ``prior_lengthscale``), where it should differ from ``prior_lengthscale`` (which then holds along
+        the action inputs only); ``None``: the same. Applied to the prior's frequencies when they are drawn, at
+        construction (they are saved as a buffer). A move that does not depend on where it is made (a chain's step,
+        free motion in a maze) is learned everywhere from a few places, and a prior that decorrelates within one
+        standard deviation of the visited states makes every unvisited (state, action) pair read as new instead; a
+        longer lengthscale along the state keeps the prior's disagreement for actions never taken near there at all
     """
 
     def __init__(

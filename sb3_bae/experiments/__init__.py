@@ -4,9 +4,9 @@ resume (``python -m sb3_bae.experiments.suite``), their aggregation into the pap
 (``aggregate``), TensorBoard dashboards (``tensorboard``) and pictures of what a BAE agent believes
 (``belief_profile``).
 
-Layering, without a circle: ``results`` and ``settings`` are leaves; ``methods`` reads ``settings``; the
-runners (``methods_bae``, ``methods_reactive``) read both; ``runner`` runs one method; ``aggregate`` and
-``tensorboard`` read results; ``suite`` sits on top of them all.
+Layering, without a circle: ``results``, ``settings`` and ``provenance`` (where a run was made) are leaves;
+``methods`` reads ``settings``; the runners (``methods_bae``, ``methods_reactive``) read both; ``runner`` runs one
+method; ``aggregate`` and ``tensorboard`` read results; ``suite`` sits on top of them all.
 
 Names are imported lazily, so that running a submodule with ``python -m`` does not import it twice.
 """

@@ -412,7 +412,8 @@ def platform_summary(results: Iterable[RunResult]) -> str:
 
 def markdown_report(results: Iterable[RunResult]) -> str:
     """
-    The page ``results.md``: a title naming the envs, the table (``markdown_table``) and each env's plot.
+    The page ``results.md``: a title naming the envs, the table (``markdown_table``), each env's plot and where
+    the runs were made (``platform_summary``).
 
     :param results: runs
     :return: Markdown
