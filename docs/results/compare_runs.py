@@ -53,8 +53,9 @@ def main() -> None:
         if runs.keys() - other.keys():
             print(f"{path}: {len(runs.keys() - other.keys())} run(s) with no counterpart, not compared", file=sys.stderr)
     columns = ("method", "env", "seed", "same", "same settings", "steps to goal", "final coverage")
-    print("| " + " | ".join((*columns, "coverage curves agree for", "made on")) + " |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    columns += ("coverage curves agree for", "made on")
+    print("| " + " | ".join(columns) + " |")
+    print("|" + "---|" * len(columns))
     for key in sorted(first.keys() & second.keys()):
         a, b = first[key], second[key]
         same = all(getattr(a, name) == getattr(b, name) for name in _COMPARED)

@@ -47,6 +47,11 @@ EVIDENCE_LEARNING_RATE = 0.05
 EVIDENCE_MIN_NOISE = 1e-4
 
 
+def _is_positive_finite(value: object) -> bool:
+    """Whether ``value`` is a real number in (0, inf), booleans excluded."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and 0 < value < math.inf
+
+
 class EnsembleDynamics(DynamicsModel):
     """
     An ensemble of ``n_members`` probabilistic MLPs, each predicting a Gaussian over the normalised state
@@ -197,14 +202,12 @@ class EnsembleDynamics(DynamicsModel):
         if prior_function not in PRIOR_FUNCTIONS:
             raise ValueError(f"prior_function must be one of {PRIOR_FUNCTIONS}, got {prior_function!r}")
         evidence = prior_lengthscale == "evidence"
-        lengthscale_ok = isinstance(prior_lengthscale, numbers.Real) and 0 < prior_lengthscale < math.inf
-        if not evidence and (isinstance(prior_lengthscale, bool) or not lengthscale_ok):
+        if not evidence and not _is_positive_finite(prior_lengthscale):
             raise ValueError(f"prior_lengthscale must be a finite positive number or 'evidence', got {prior_lengthscale!r}")
         if evidence and prior_function != "fourier":
             raise ValueError("prior_lengthscale='evidence' needs prior_function='fourier'")
         if prior_state_lengthscale is not None:
-            state_ok = isinstance(prior_state_lengthscale, numbers.Real) and 0 < prior_state_lengthscale < math.inf
-            if isinstance(prior_state_lengthscale, bool) or not state_ok:
+            if not _is_positive_finite(prior_state_lengthscale):
                 raise ValueError(
                     f"prior_state_lengthscale must be a finite positive number or None, got {prior_state_lengthscale!r}"
                 )

@@ -3,7 +3,7 @@ Where a run was made: the package versions, the CPU and the commit of the code, 
 
 A run is reproducible bit for bit only on the same CPU and the same builds of its libraries: torch and numpy
 pick their kernels by CPU (AVX2, AVX-512, ...) and the order of floating-point sums changes with them, and one
-different digit early in a run of thousands of steps sends it elsewhere (docs/results/reproducibility.md).
+different digit early in a run of thousands of steps sends it elsewhere (docs/results/reproducibility/README.md).
 Across machines the results are reproducible as statistics over seeds, so each run says where it was made.
 
 A leaf module: it imports nothing else of the package and never imports torch itself (it reads what torch
