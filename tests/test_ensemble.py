@@ -675,3 +675,40 @@ def test_a_fixed_lower_log_variance_bound_stays_put_and_a_learned_one_is_pulled_
         )
     with pytest.raises(ValueError, match="learn_min_log_var"):
         EnsembleDynamics(OBS_1D, ACT_1D, learn_min_log_var=0)
+
+
+def test_fourier_prior_with_an_additive_part_has_the_additive_kernel():
+    fourier = {"n_members": 2000, "hidden_sizes": (8,), "prior_scale": 1.0, "prior_function": "fourier"}
+    th.manual_seed(0)
+    joint = EnsembleDynamics(OBS_2D, spaces.Discrete(3), **fourier)
+    th.manual_seed(0)
+    explicit = EnsembleDynamics(OBS_2D, spaces.Discrete(3), prior_interaction=1.0, **fourier)
+    # The default is the joint draw, bit for bit
+    for name in ("prior_frequencies", "prior_phases", "prior_amplitudes"):
+        assert th.equal(getattr(joint, name), getattr(explicit, name))
+    inputs = th.randn(6, joint.input_dim)
+    state, action = inputs[:, :2], inputs[:, 2:]
+    k_state, k_action = (th.exp(-th.cdist(x, x).pow(2) / 2) for x in (state, action))
+    for share in (0.0, 0.3):
+        th.manual_seed(0)
+        model = EnsembleDynamics(OBS_2D, spaces.Discrete(3), prior_interaction=share, **fourier)
+        draws = model.prior_mean(inputs)[..., 0]
+        empirical = draws.T @ draws / draws.shape[0]
+        expected = (1 - share) / 2 * (k_state + k_action) + share * k_state * k_action
+        assert float((empirical - expected).abs().max()) < 0.08
+        assert float((empirical - k_state * k_action).abs().max()) > 0.1  # not the joint kernel
+    # Purely additive: two actions differ by the same function at every state, so once an action's effect is
+    # pinned at one state it is pinned at all of them
+    th.manual_seed(0)
+    additive = EnsembleDynamics(OBS_2D, spaces.Discrete(3), prior_interaction=0.0, **fourier)
+    states = th.randn(5, 2)
+    left, right = (th.cat([states, th.eye(3)[a].expand(5, 3)], dim=-1) for a in (0, 2))
+    difference = additive.prior_mean(left) - additive.prior_mean(right)  # (members, 5, obs_dim)
+    th.testing.assert_close(difference, difference[:, :1].expand_as(difference), atol=1e-5, rtol=0)
+    joint_difference = joint.prior_mean(left) - joint.prior_mean(right)
+    assert float((joint_difference - joint_difference[:, :1]).abs().max()) > 0.5
+    for value in (-0.1, 1.5, True, "half"):
+        with pytest.raises(ValueError, match="prior_interaction"):
+            EnsembleDynamics(OBS_1D, ACT_1D, prior_scale=1.0, prior_function="fourier", prior_interaction=value)
+    with pytest.raises(ValueError, match="prior_interaction < 1 needs"):
+        EnsembleDynamics(OBS_1D, ACT_1D, prior_scale=1.0, prior_interaction=0.5)

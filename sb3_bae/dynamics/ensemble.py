@@ -151,6 +151,14 @@ class EnsembleDynamics(DynamicsModel):
         free motion in a maze) is learned everywhere from a few places, and a prior that decorrelates within one
         standard deviation of the visited states makes every unvisited (state, action) pair read as new instead; a
         longer lengthscale along the state keeps the prior's disagreement for actions never taken near there at all
+    :param prior_interaction: the share ``w`` in [0, 1] of the ``"fourier"`` prior's variance that depends on the
+        state and the action jointly; the rest is split evenly between a draw over the state alone and one over the
+        action alone, an additive kernel (Duvenaud et al., 2011): ``(1 - w) / 2 (k_state + k_action) + w k_state
+        k_action``. 1: the joint draw only (the product kernel, as before the option). Below 1 the prior says that
+        an action's effect is partly the same wherever it is taken: taken at a few states, it is known at the others,
+        while a state never visited stays uncertain under every action, since the state's own term decorrelates
+        there as before. With the joint draw only, an action never taken near a visited state reads as new there
+        however often the agent has been there (BAE DeepEns's failures on the chains, session 34)
     """
 
     def __init__(
@@ -177,6 +185,7 @@ class EnsembleDynamics(DynamicsModel):
         prior_function: str = "mlp",
         prior_lengthscale: float | str = 1.0,
         prior_state_lengthscale: float | None = None,
+        prior_interaction: float = 1.0,
     ) -> None:
         super().__init__(observation_space, action_space, learning_rate=learning_rate)
         if n_members < 1:
@@ -213,6 +222,10 @@ class EnsembleDynamics(DynamicsModel):
                 )
             if prior_function != "fourier" or evidence:
                 raise ValueError("prior_state_lengthscale needs prior_function='fourier' and a fixed prior_lengthscale")
+        if isinstance(prior_interaction, bool) or not isinstance(prior_interaction, numbers.Real) or not 0 <= prior_interaction <= 1:
+            raise ValueError(f"prior_interaction must be a number in [0, 1], got {prior_interaction!r}")
+        if prior_interaction < 1 and (prior_function != "fourier" or evidence):
+            raise ValueError("prior_interaction < 1 needs prior_function='fourier' and a fixed prior_lengthscale")
         if prior_function != "mlp" and prior_scale == 0:
             raise ValueError(f"prior_function={prior_function!r} needs prior_scale > 0 (0: no prior at all)")
         self.n_members = n_members
@@ -224,6 +237,7 @@ class EnsembleDynamics(DynamicsModel):
         self.prior_function = prior_function
         self.prior_lengthscale: float | str = "evidence" if evidence else float(prior_lengthscale)
         self.prior_state_lengthscale = None if prior_state_lengthscale is None else float(prior_state_lengthscale)
+        self.prior_interaction = float(prior_interaction)
         # The member of each imagined trajectory, drawn at the first step of a frozen block (trajectory sampling).
         self._trajectory_members: th.Tensor | None = None
         # ``(weight, bias)`` per layer, read out of the parameter lists once per frozen block (the imagined step).
@@ -258,7 +272,11 @@ class EnsembleDynamics(DynamicsModel):
                 self.register_buffer("prior_frequencies", th.randn(shape) / self._prior_lengthscales()[:, None])
                 self.register_buffer("prior_phases", 2 * math.pi * th.rand(self.n_members, 1, PRIOR_FOURIER_FEATURES))
                 amplitudes = th.randn(self.n_members, PRIOR_FOURIER_FEATURES, self.obs_dim)
-                self.register_buffer("prior_amplitudes", amplitudes * math.sqrt(2 / PRIOR_FOURIER_FEATURES))
+                if self.prior_interaction == 1.0:
+                    amplitudes = amplitudes * math.sqrt(2 / PRIOR_FOURIER_FEATURES)
+                else:
+                    amplitudes = self._split_into_additive_terms(self.prior_frequencies, amplitudes)
+                self.register_buffer("prior_amplitudes", amplitudes)
             else:
                 # One block of features per output, each with its own ARD lengthscales: unit frequencies here,
                 # divided by the evidence GP's lengthscales in ``prior_mean``; the amplitudes are block-diagonal
@@ -317,6 +335,25 @@ class EnsembleDynamics(DynamicsModel):
         if self.prior_state_lengthscale is not None:
             lengthscales[: self.obs_dim] = self.prior_state_lengthscale
         return lengthscales
+
+    def _split_into_additive_terms(self, frequencies: th.Tensor, amplitudes: th.Tensor) -> th.Tensor:
+        """
+        Give the Fourier prior the kernel ``(1 - w) / 2 k_state + (1 - w) / 2 k_action + w k_state k_action`` with
+        ``w = prior_interaction``: the first features see the state's inputs only (their action frequencies are set
+        to 0 in place), the next ones the action's only, the rest both; each term's amplitudes carry its share of
+        the unit variance. Returns the scaled amplitudes.
+        """
+        n_features = frequencies.shape[-1]
+        n_joint = round(n_features * self.prior_interaction)
+        n_state = (n_features - n_joint + 1) // 2
+        n_action = n_features - n_joint - n_state
+        frequencies[:, self.obs_dim :, :n_state] = 0.0
+        frequencies[:, : self.obs_dim, n_state : n_state + n_action] = 0.0
+        shares = ((1 - self.prior_interaction) / 2, (1 - self.prior_interaction) / 2, self.prior_interaction)
+        scale = th.cat(
+            [th.full((n,), math.sqrt(2 * share / n) if n else 0.0) for n, share in zip((n_state, n_action, n_joint), shares)]
+        )
+        return amplitudes * scale[:, None]
 
     def prior_mean(self, inputs: th.Tensor) -> th.Tensor:
         """
