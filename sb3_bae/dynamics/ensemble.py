@@ -222,7 +222,8 @@ class EnsembleDynamics(DynamicsModel):
                 )
             if prior_function != "fourier" or evidence:
                 raise ValueError("prior_state_lengthscale needs prior_function='fourier' and a fixed prior_lengthscale")
-        if isinstance(prior_interaction, bool) or not isinstance(prior_interaction, numbers.Real) or not 0 <= prior_interaction <= 1:
+        interaction_is_number = isinstance(prior_interaction, numbers.Real) and not isinstance(prior_interaction, bool)
+        if not interaction_is_number or not 0 <= prior_interaction <= 1:
             raise ValueError(f"prior_interaction must be a number in [0, 1], got {prior_interaction!r}")
         if prior_interaction < 1 and (prior_function != "fourier" or evidence):
             raise ValueError("prior_interaction < 1 needs prior_function='fourier' and a fixed prior_lengthscale")
