@@ -4,8 +4,9 @@ Where BAE's imagined states lie on a Unichain, and what the model's information 
 Every observation of a Unichain lies on the curve ``(theta, sin(theta))``. Every ``--every`` real steps after the
 warm-up this prints, for the last planning phase's imagined states, the share that lie off that curve (``|sin(theta)
 - y| > 0.05``, about one state's change of ``sin``), their mean imagined reward against that of the states on it, and
-the share at the first state (theta below half a state); then the dynamics model's information gain (mean over the
-three actions) at every fourth state from 0 to 44, on the curve and shifted off it by ``d`` along ``y``::
+the share at the first state (theta below half a state), the quantiles (5/25/50/75/95%) of every imagined
+state's offset ``y - sin(theta)`` and of the states of those off the curve; then the dynamics model's information
+gain (mean over the three actions) at every fourth state from 0 to 44, on the curve and shifted off it by ``d`` along ``y``::
 
     python docs/results/chain_screens/imagined_states_probe.py --env sb3_bae/Unichain100-v0 --seed 10 --steps 250 \
         --method-kwargs '{"dynamics_kwargs": {"prior_interaction": 0.0}}'
@@ -25,6 +26,7 @@ from sb3_bae.experiments.belief_profile import _learn
 
 OFF_CURVE = 0.05
 SHIFTS = (0.0, 0.02, 0.05, 0.1, 0.2)
+QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
 
 
 class ImaginedStatesProbe(BaseCallback):
@@ -49,10 +51,15 @@ class ImaginedStatesProbe(BaseCallback):
         def mean(values: np.ndarray) -> float:
             return float(values.mean()) if values.size else float("nan")
 
+        offset = imagined[:, 1] - np.sin(imagined[:, 0])
+        where_off = np.quantile(imagined[off, 0] / per_state, QUANTILES).round(1).tolist() if off.any() else "-"
+        off_after_ten = float(off.reshape(buffer.buffer_size, -1)[min(10, buffer.buffer_size - 1)].mean())
         print(
             f"step {self.num_timesteps}, real state {chain.state}: imagined states off the curve {off.mean():.2f} "
-            f"(mean imagined reward {mean(rewards[off]):.2f} there, {mean(rewards[~off]):.2f} on it); at state 0 "
-            f"{first.mean():.2f}, of which off the curve {mean(off[first]):.2f}"
+            f"(mean imagined reward {mean(rewards[off]):.2f} there, {mean(rewards[~off]):.2f} on it; after 10 imagined "
+            f"steps {off_after_ten:.2f}); at state 0 {first.mean():.2f}, of which off the curve {mean(off[first]):.2f}\n"
+            f"  y - sin(theta) quantiles {np.quantile(offset, QUANTILES).round(2).tolist()}; state (theta / theta per state) "
+            f"quantiles of those off the curve {where_off}"
         )
         states = np.arange(0, 48, 4)
         on_curve = th.as_tensor(chain.encode(states))
