@@ -712,3 +712,34 @@ def test_fourier_prior_with_an_additive_part_has_the_additive_kernel():
             EnsembleDynamics(OBS_1D, ACT_1D, prior_scale=1.0, prior_function="fourier", prior_interaction=value)
     with pytest.raises(ValueError, match="prior_interaction < 1 needs"):
         EnsembleDynamics(OBS_1D, ACT_1D, prior_scale=1.0, prior_interaction=0.5)
+
+
+def test_median_residual_floor_is_not_raised_by_a_few_transitions_no_member_fits():
+    # A smooth function with a step at a few points (a wall): the members cannot fit the step.
+    x = np.linspace(-3.0, 3.0, 80)
+    y = 0.5 * x
+    y[-4:] = -3.0
+    models = {}
+    for floor in ("residual", "median_residual"):
+        th.manual_seed(0)
+        model = EnsembleDynamics(OBS_1D, ACT_1D, n_members=5, learning_rate=1e-2, variance_floor=floor)
+        dataset = model.make_dataset()
+        dataset.add(np.zeros((len(x), 1)), x[:, None], y[:, None])
+        model.fit(dataset, 300)
+        models[floor] = model
+    mean_floor, median_floor = models["residual"], models["median_residual"]
+    inputs, targets = median_floor.normalized_data(dataset)
+    with th.no_grad():
+        means, _ = median_floor(inputs)
+    per_transition = (targets - means).pow(2).mean(dim=0)  # (n, 1): the members' mean squared error per row
+    # Closed form: the floor is the median row's error; training is the same as with the mean's floor
+    th.testing.assert_close(median_floor.residual_log_var.exp(), per_transition.median(dim=0).values)
+    for a, b in zip(mean_floor.parameters(), median_floor.parameters()):
+        th.testing.assert_close(a, b)
+    th.testing.assert_close(mean_floor.residual_log_var.exp(), per_transition.mean(dim=0))
+    # The four rows of the step dominate the mean, not the median
+    assert float(median_floor.residual_log_var.exp()) < 0.2 * float(mean_floor.residual_log_var.exp())
+    obs, actions = _at(x[:40])
+    _, variances = median_floor.predict_members(obs, actions)
+    floor_env_units = median_floor.residual_log_var.exp() * median_floor.target_normalizer.std.pow(2)
+    assert bool((variances >= floor_env_units * (1 - 1e-5)).all())

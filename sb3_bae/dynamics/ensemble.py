@@ -27,7 +27,7 @@ __all__ = [
     "EnsembleDynamics",
 ]
 
-VARIANCE_FLOORS = ("learned", "residual", "local_residual")
+VARIANCE_FLOORS = ("learned", "residual", "median_residual", "local_residual")
 # Training inputs whose error floors a prediction under ``variance_floor="local_residual"``: a few, so that one
 # badly fitted transition does not set the floor around it alone.
 RESIDUAL_NEIGHBOURS = 5
@@ -103,6 +103,11 @@ class EnsembleDynamics(DynamicsModel):
         only; ``"residual"``, also the members' mean squared error on the training data (per output, set at
         every ``fit``), so that on noiseless dynamics the members' residual fitting error, which more data would
         not remove, is not read as disagreement (training is unchanged; only predictions are floored);
+        ``"median_residual"``, also the members' squared error (their mean) of the median training transition (per
+        output, set at every ``fit``), so that a few transitions that no member fits, such as a wall's, do not raise
+        the floor of every prediction, and with it the noise of every imagined draw (on Unichain100-v0 the mean
+        error over the walls gave a noise standard deviation of 0.043 in ``y`` at step 150, the median transition
+        0.019; ``docs/results/chain_screens/README.md``, session 35);
         ``"local_residual"``, also the members' mean squared error on the ``RESIDUAL_NEIGHBOURS`` training inputs
         nearest to the predicted one where that is higher (normalised units, set at every ``fit``; not saved, so
         a loaded model has only the data's mean until it is fitted), so that a region the members fit worse than
@@ -483,7 +488,12 @@ class EnsembleDynamics(DynamicsModel):
             with th.no_grad():
                 means, _ = self(inputs)
                 squared_errors = (targets - means).pow(2)
-                self.residual_log_var.copy_(squared_errors.mean(dim=(0, 1)).log())
+                if self.variance_floor == "median_residual":
+                    # The typical transition's error: a few that no member fits (a wall) do not set it.
+                    per_transition = squared_errors.mean(dim=0)
+                    self.residual_log_var.copy_(per_transition.median(dim=0).values.log())
+                else:
+                    self.residual_log_var.copy_(squared_errors.mean(dim=(0, 1)).log())
                 if self.variance_floor == "local_residual":
                     self._residual_inputs = inputs.detach().clone()
                     self._residual_errors = squared_errors.mean(dim=0)
