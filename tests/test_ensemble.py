@@ -707,7 +707,7 @@ def test_fourier_prior_with_an_additive_part_has_the_additive_kernel():
     th.testing.assert_close(difference, difference[:, :1].expand_as(difference), atol=1e-5, rtol=0)
     joint_difference = joint.prior_mean(left) - joint.prior_mean(right)
     assert float((joint_difference - joint_difference[:, :1]).abs().max()) > 0.5
-    for value in (-0.1, 1.5, True, "half"):
+    for value in (-0.1, 1.5, True, "half", 0.001, 0.995):  # the last two would leave a term without a feature
         with pytest.raises(ValueError, match="prior_interaction"):
             EnsembleDynamics(OBS_1D, ACT_1D, prior_scale=1.0, prior_function="fourier", prior_interaction=value)
     with pytest.raises(ValueError, match="prior_interaction < 1 needs"):

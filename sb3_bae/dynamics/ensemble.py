@@ -47,6 +47,13 @@ EVIDENCE_LEARNING_RATE = 0.05
 EVIDENCE_MIN_NOISE = 1e-4
 
 
+def _additive_feature_counts(n_features: int, interaction: float) -> tuple[int, int, int]:
+    """How many of ``n_features`` random features the state's, the action's and the joint term of the prior get."""
+    n_joint = round(n_features * interaction)
+    n_state = (n_features - n_joint + 1) // 2
+    return n_state, n_features - n_joint - n_state, n_joint
+
+
 def _is_positive_finite(value: object) -> bool:
     """Whether ``value`` is a real number in (0, inf), booleans excluded."""
     return isinstance(value, numbers.Real) and not isinstance(value, bool) and 0 < value < math.inf
@@ -105,9 +112,9 @@ class EnsembleDynamics(DynamicsModel):
         not remove, is not read as disagreement (training is unchanged; only predictions are floored);
         ``"median_residual"``, also the members' squared error (their mean) of the median training transition (per
         output, set at every ``fit``), so that a few transitions that no member fits, such as a wall's, do not raise
-        the floor of every prediction, and with it the noise of every imagined draw (on Unichain100-v0 the mean
-        error over the walls gave a noise standard deviation of 0.043 in ``y`` at step 150, the median transition
-        0.019; ``docs/results/chain_screens/README.md``, session 35);
+        the floor of every prediction, and with it the noise of every imagined draw (on Unichain100-v0 seed 10 at
+        step 150 the mean error's floor was 0.043 in ``y`` as a standard deviation, the median transition's 0.019;
+        ``docs/results/chain_screens/README.md``, session 35);
         ``"local_residual"``, also the members' mean squared error on the ``RESIDUAL_NEIGHBOURS`` training inputs
         nearest to the predicted one where that is higher (normalised units, set at every ``fit``; not saved, so
         a loaded model has only the data's mean until it is fitted), so that a region the members fit worse than
@@ -163,7 +170,9 @@ class EnsembleDynamics(DynamicsModel):
         an action's effect is partly the same wherever it is taken: taken at a few states, it is known at the others,
         while a state never visited stays uncertain under every action, since the state's own term decorrelates
         there as before. With the joint draw only, an action never taken near a visited state reads as new there
-        however often the agent has been there (BAE DeepEns's failures on the chains, session 34)
+        however often the agent has been there (BAE DeepEns's failures on the chains, session 34). Below 1 it needs
+        ``prior_function="fourier"`` with a fixed ``prior_lengthscale``, and every term at least one of the
+        ``PRIOR_FOURIER_FEATURES`` features
     """
 
     def __init__(
@@ -232,6 +241,14 @@ class EnsembleDynamics(DynamicsModel):
             raise ValueError(f"prior_interaction must be a number in [0, 1], got {prior_interaction!r}")
         if prior_interaction < 1 and (prior_function != "fourier" or evidence):
             raise ValueError("prior_interaction < 1 needs prior_function='fourier' and a fixed prior_lengthscale")
+        _, n_action, n_joint = _additive_feature_counts(PRIOR_FOURIER_FEATURES, prior_interaction)
+        if prior_interaction < 1 and (n_action == 0 or (prior_interaction > 0 and n_joint == 0)):
+            # A term with a share of the variance but no feature would lose that share.
+            raise ValueError(
+                f"prior_interaction must be 0, 1 or leave every term at least one of the {PRIOR_FOURIER_FEATURES} "
+                f"features (between {0.5 / PRIOR_FOURIER_FEATURES:.4f} and {1 - 1.5 / PRIOR_FOURIER_FEATURES:.4f}), "
+                f"got {prior_interaction!r}"
+            )
         if prior_function != "mlp" and prior_scale == 0:
             raise ValueError(f"prior_function={prior_function!r} needs prior_scale > 0 (0: no prior at all)")
         self.n_members = n_members
@@ -349,10 +366,7 @@ class EnsembleDynamics(DynamicsModel):
         to 0 in place), the next ones the action's only, the rest both; each term's amplitudes carry its share of
         the unit variance. Returns the scaled amplitudes.
         """
-        n_features = frequencies.shape[-1]
-        n_joint = round(n_features * self.prior_interaction)
-        n_state = (n_features - n_joint + 1) // 2
-        n_action = n_features - n_joint - n_state
+        n_state, n_action, n_joint = _additive_feature_counts(frequencies.shape[-1], self.prior_interaction)
         frequencies[:, self.obs_dim :, :n_state] = 0.0
         frequencies[:, : self.obs_dim, n_state : n_state + n_action] = 0.0
         shares = ((1 - self.prior_interaction) / 2, (1 - self.prior_interaction) / 2, self.prior_interaction)
