@@ -499,20 +499,25 @@ def test_fourier_prior_can_be_smoother_along_the_state_than_along_the_action():
         EnsembleDynamics(OBS_1D, ACT_1D, prior_scale=1.0, prior_state_lengthscale=2.0, **evidence)
 
 
-def test_local_residual_floor_is_the_training_error_of_the_nearest_inputs():
-    # Noiseless targets, smooth on one half of the inputs and rough on the other: the members fit the rough half
-    # worse, and the local floor there is higher than on the smooth half.
-    th.manual_seed(0)
-    x = np.linspace(-3.0, 3.0, 80)
-    y = np.where(x < 0, 0.5 * x, np.sin(6 * x))
+def _fit_with_floors(x: np.ndarray, y: np.ndarray, floors: tuple[str, ...], n_steps: int):
+    """One 1-d ensemble per variance floor, each from the same seed, fitted on ``y(x)``; and their dataset."""
     models = {}
-    for floor in ("residual", "local_residual"):
+    for floor in floors:
         th.manual_seed(0)
         model = EnsembleDynamics(OBS_1D, ACT_1D, n_members=5, learning_rate=1e-2, variance_floor=floor)
         dataset = model.make_dataset()
         dataset.add(np.zeros((len(x), 1)), x[:, None], y[:, None])
-        model.fit(dataset, 200)
+        model.fit(dataset, n_steps)
         models[floor] = model
+    return models, dataset
+
+
+def test_local_residual_floor_is_the_training_error_of_the_nearest_inputs():
+    # Noiseless targets, smooth on one half of the inputs and rough on the other: the members fit the rough half
+    # worse, and the local floor there is higher than on the smooth half.
+    x = np.linspace(-3.0, 3.0, 80)
+    y = np.where(x < 0, 0.5 * x, np.sin(6 * x))
+    models, dataset = _fit_with_floors(x, y, ("residual", "local_residual"), 200)
     local = models["local_residual"]
     assert local._residual_errors.shape == (len(x), 1)
     inputs, targets = local.normalized_data(dataset)
@@ -719,14 +724,7 @@ def test_median_residual_floor_is_not_raised_by_a_few_transitions_no_member_fits
     x = np.linspace(-3.0, 3.0, 80)
     y = 0.5 * x
     y[-4:] = -3.0
-    models = {}
-    for floor in ("residual", "median_residual"):
-        th.manual_seed(0)
-        model = EnsembleDynamics(OBS_1D, ACT_1D, n_members=5, learning_rate=1e-2, variance_floor=floor)
-        dataset = model.make_dataset()
-        dataset.add(np.zeros((len(x), 1)), x[:, None], y[:, None])
-        model.fit(dataset, 300)
-        models[floor] = model
+    models, dataset = _fit_with_floors(x, y, ("residual", "median_residual"), 300)
     mean_floor, median_floor = models["residual"], models["median_residual"]
     inputs, targets = median_floor.normalized_data(dataset)
     with th.no_grad():

@@ -17,11 +17,14 @@ BAEPPO with the experiments' settings for ``--dynamics`` (``sb3_bae.experiments.
 
 import argparse
 import json
+from collections.abc import Callable
 
 import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
+from sb3_bae import BAEPPO
+from sb3_bae.envs.unichain import UnichainEnv
 from sb3_bae.experiments.belief_profile import _learn
 
 OFF_CURVE = 0.05
@@ -29,18 +32,26 @@ SHIFTS = (0.0, 0.02, 0.05, 0.1, 0.2)
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
 
 
-class ImaginedStatesProbe(BaseCallback):
-    """Prints where the imagined states lie and the gain off the curve every ``every`` real steps."""
+class ChainProbe(BaseCallback):
+    """Calls ``probe(model, chain)`` every ``every`` real steps after the warm-up."""
 
     def __init__(self, every: int) -> None:
         super().__init__()
         self.every = every
 
     def _on_step(self) -> bool:
-        model = self.model
-        if self.num_timesteps % self.every or self.num_timesteps <= model.learning_starts:
-            return True
-        chain = self.training_env.get_attr("unwrapped")[0]
+        if self.num_timesteps % self.every == 0 and self.num_timesteps > self.model.learning_starts:
+            self.probe(self.model, self.training_env.get_attr("unwrapped")[0])
+        return True
+
+    def probe(self, model: BAEPPO, chain: UnichainEnv) -> None:
+        raise NotImplementedError
+
+
+class ImaginedStatesProbe(ChainProbe):
+    """Prints where the imagined states lie and the gain off the curve."""
+
+    def probe(self, model: BAEPPO, chain: UnichainEnv) -> None:
         per_state = 2 * np.pi / chain.n_states
         buffer = model.imagined_buffer
         imagined = buffer.observations.reshape(-1, 2)
@@ -69,21 +80,21 @@ class ImaginedStatesProbe(BaseCallback):
             obs[:, 1] += shift
             gains = [model.dynamics.information_gain(obs, th.full((len(states),), a)).numpy() for a in range(3)]
             print(f"  d={shift}: " + " ".join(f"{g:.2f}" for g in np.mean(gains, axis=0)))
-        return True
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def run_probe(make_callback: Callable[[int], ChainProbe], description: str, default_steps: int) -> None:
+    """Parse the probes' shared arguments and run BAEPPO on a Unichain with the probe's callback."""
+    parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--env", default="sb3_bae/Unichain100-v0")
     parser.add_argument("--dynamics", default="ensemble")
     parser.add_argument("--seed", type=int, default=10)
-    parser.add_argument("--steps", type=int, default=250)
+    parser.add_argument("--steps", type=int, default=default_steps)
     parser.add_argument("--every", type=int, default=50)
     parser.add_argument("--method-kwargs", default="{}", help="BAEPPO kwargs as JSON")
     args = parser.parse_args()
     th.set_num_threads(1)
-    _learn(args.env, args.dynamics, args.seed, args.steps, ImaginedStatesProbe(args.every), **json.loads(args.method_kwargs))
+    _learn(args.env, args.dynamics, args.seed, args.steps, make_callback(args.every), **json.loads(args.method_kwargs))
 
 
 if __name__ == "__main__":
-    main()
+    run_probe(ImaginedStatesProbe, __doc__.split("\n\n")[0], default_steps=250)

@@ -16,29 +16,19 @@ BAEPPO with the experiments' settings for ``--dynamics`` (``sb3_bae.experiments.
 ``--method-kwargs``; one torch thread.
 """
 
-import argparse
-import json
-
 import numpy as np
 import torch as th
-from stable_baselines3.common.callbacks import BaseCallback
+from imagined_states_probe import ChainProbe, run_probe  # the probes' shared parts, next to this file
 
+from sb3_bae import BAEPPO
 from sb3_bae.dynamics import EnsembleDynamics
-from sb3_bae.experiments.belief_profile import _learn
+from sb3_bae.envs.unichain import UnichainEnv
 
 
-class ModelFitProbe(BaseCallback):
-    """Prints the model's one-step errors and standard deviations every ``every`` real steps."""
+class ModelFitProbe(ChainProbe):
+    """Prints the model's one-step errors and standard deviations."""
 
-    def __init__(self, every: int) -> None:
-        super().__init__()
-        self.every = every
-
-    def _on_step(self) -> bool:
-        model = self.model
-        if self.num_timesteps % self.every or self.num_timesteps <= model.learning_starts:
-            return True
-        chain = self.training_env.get_attr("unwrapped")[0]
+    def probe(self, model: BAEPPO, chain: UnichainEnv) -> None:
         dynamics, data = model.dynamics, model.transition_dataset
         highest = round(float(data.obs_high[0]) / (2 * np.pi / chain.n_states))
         states = np.arange(highest + 1)
@@ -71,21 +61,7 @@ class ModelFitProbe(BaseCallback):
                 f"{raw((dynamics.min_log_var / 2).exp())}, members' own {raw(members_std)}"
             )
         print("\n".join(lines), flush=True)
-        return True
-
-
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--env", default="sb3_bae/Unichain100-v0")
-    parser.add_argument("--dynamics", default="ensemble")
-    parser.add_argument("--seed", type=int, default=10)
-    parser.add_argument("--steps", type=int, default=150)
-    parser.add_argument("--every", type=int, default=50)
-    parser.add_argument("--method-kwargs", default="{}", help="BAEPPO kwargs as JSON")
-    args = parser.parse_args()
-    th.set_num_threads(1)
-    _learn(args.env, args.dynamics, args.seed, args.steps, ModelFitProbe(args.every), **json.loads(args.method_kwargs))
 
 
 if __name__ == "__main__":
-    main()
+    run_probe(ModelFitProbe, __doc__.split("\n\n")[0], default_steps=150)
