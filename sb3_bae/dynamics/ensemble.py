@@ -54,9 +54,14 @@ def _additive_feature_counts(n_features: int, interaction: float) -> tuple[int, 
     return n_state, n_features - n_joint - n_state, n_joint
 
 
+def _is_real(value: object) -> bool:
+    """Whether ``value`` is a real number, booleans excluded."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
 def _is_positive_finite(value: object) -> bool:
     """Whether ``value`` is a real number in (0, inf), booleans excluded."""
-    return isinstance(value, numbers.Real) and not isinstance(value, bool) and 0 < value < math.inf
+    return _is_real(value) and 0 < value < math.inf
 
 
 class EnsembleDynamics(DynamicsModel):
@@ -220,7 +225,7 @@ class EnsembleDynamics(DynamicsModel):
             raise ValueError(f"variance_floor must be one of {VARIANCE_FLOORS}, got {variance_floor!r}")
         if prediction_min_log_var is not None and not math.isfinite(prediction_min_log_var):
             raise ValueError(f"prediction_min_log_var must be a finite number or None, got {prediction_min_log_var!r}")
-        if isinstance(prior_scale, bool) or not isinstance(prior_scale, numbers.Real) or not 0 <= prior_scale < math.inf:
+        if not _is_real(prior_scale) or not 0 <= prior_scale < math.inf:
             raise ValueError(f"prior_scale must be a finite number >= 0, got {prior_scale!r}")
         if prior_function not in PRIOR_FUNCTIONS:
             raise ValueError(f"prior_function must be one of {PRIOR_FUNCTIONS}, got {prior_function!r}")
@@ -229,19 +234,21 @@ class EnsembleDynamics(DynamicsModel):
             raise ValueError(f"prior_lengthscale must be a finite positive number or 'evidence', got {prior_lengthscale!r}")
         if evidence and prior_function != "fourier":
             raise ValueError("prior_lengthscale='evidence' needs prior_function='fourier'")
-        if prior_state_lengthscale is not None:
-            if not _is_positive_finite(prior_state_lengthscale):
-                raise ValueError(
-                    f"prior_state_lengthscale must be a finite positive number or None, got {prior_state_lengthscale!r}"
-                )
-            if prior_function != "fourier" or evidence:
-                raise ValueError("prior_state_lengthscale needs prior_function='fourier' and a fixed prior_lengthscale")
-        interaction_is_number = isinstance(prior_interaction, numbers.Real) and not isinstance(prior_interaction, bool)
-        if not interaction_is_number or not 0 <= prior_interaction <= 1:
+        if prior_state_lengthscale is not None and not _is_positive_finite(prior_state_lengthscale):
+            raise ValueError(
+                f"prior_state_lengthscale must be a finite positive number or None, got {prior_state_lengthscale!r}"
+            )
+        if not _is_real(prior_interaction) or not 0 <= prior_interaction <= 1:
             raise ValueError(f"prior_interaction must be a number in [0, 1], got {prior_interaction!r}")
-        if prior_interaction < 1 and (prior_function != "fourier" or evidence):
-            raise ValueError("prior_interaction < 1 needs prior_function='fourier' and a fixed prior_lengthscale")
-        _, n_action, n_joint = _additive_feature_counts(PRIOR_FOURIER_FEATURES, prior_interaction)
+        # Options that reshape the fixed Fourier prior's draws
+        for option, used in (
+            ("prior_state_lengthscale", prior_state_lengthscale is not None),
+            ("prior_interaction < 1", prior_interaction < 1),
+        ):
+            if used and (prior_function != "fourier" or evidence):
+                raise ValueError(f"{option} needs prior_function='fourier' and a fixed prior_lengthscale")
+        feature_counts = _additive_feature_counts(PRIOR_FOURIER_FEATURES, prior_interaction)
+        _, n_action, n_joint = feature_counts
         if prior_interaction < 1 and (n_action == 0 or (prior_interaction > 0 and n_joint == 0)):
             # A term with a share of the variance but no feature would lose that share.
             raise ValueError(
@@ -298,7 +305,7 @@ class EnsembleDynamics(DynamicsModel):
                 if self.prior_interaction == 1.0:
                     amplitudes = amplitudes * math.sqrt(2 / PRIOR_FOURIER_FEATURES)
                 else:
-                    amplitudes = self._split_into_additive_terms(self.prior_frequencies, amplitudes)
+                    amplitudes = self._split_into_additive_terms(self.prior_frequencies, amplitudes, feature_counts)
                 self.register_buffer("prior_amplitudes", amplitudes)
             else:
                 # One block of features per output, each with its own ARD lengthscales: unit frequencies here,
@@ -359,14 +366,17 @@ class EnsembleDynamics(DynamicsModel):
             lengthscales[: self.obs_dim] = self.prior_state_lengthscale
         return lengthscales
 
-    def _split_into_additive_terms(self, frequencies: th.Tensor, amplitudes: th.Tensor) -> th.Tensor:
+    def _split_into_additive_terms(
+        self, frequencies: th.Tensor, amplitudes: th.Tensor, feature_counts: tuple[int, int, int]
+    ) -> th.Tensor:
         """
         Give the Fourier prior the kernel ``(1 - w) / 2 k_state + (1 - w) / 2 k_action + w k_state k_action`` with
         ``w = prior_interaction``: the first features see the state's inputs only (their action frequencies are set
         to 0 in place), the next ones the action's only, the rest both; each term's amplitudes carry its share of
-        the unit variance. Returns the scaled amplitudes.
+        the unit variance. ``feature_counts``: the state's, the action's and the joint term's (``_additive_feature_counts``).
+        Returns the scaled amplitudes.
         """
-        n_state, n_action, n_joint = _additive_feature_counts(frequencies.shape[-1], self.prior_interaction)
+        n_state, n_action, n_joint = feature_counts
         frequencies[:, self.obs_dim :, :n_state] = 0.0
         frequencies[:, : self.obs_dim, n_state : n_state + n_action] = 0.0
         shares = ((1 - self.prior_interaction) / 2, (1 - self.prior_interaction) / 2, self.prior_interaction)
