@@ -741,3 +741,53 @@ def test_median_residual_floor_is_not_raised_by_a_few_transitions_no_member_fits
     _, variances = median_floor.predict_members(obs, actions)
     floor_env_units = median_floor.residual_log_var.exp() * median_floor.target_normalizer.std.pow(2)
     assert bool((variances >= floor_env_units * (1 - 1e-5)).all())
+
+
+@pytest.mark.parametrize("bootstrap", [False, True])
+def test_least_squares_mean_head_solves_the_ridge_regression_on_the_members_features(bootstrap):
+    th.manual_seed(0)
+    model = EnsembleDynamics(
+        OBS_1D, ACT_1D, n_members=3, bootstrap=bootstrap, mean_head="least_squares", prior_scale=1.0, prior_function="fourier"
+    )
+    inputs, targets = th.randn(40, 2), th.randn(40, 1)
+    weight, bias = model.weights[-1], model.biases[-1]
+    start = th.cat([weight[..., :1], bias[..., :1]], dim=1).detach().clone()
+    variance_head = (weight[..., 1:].detach().clone(), bias[..., 1:].detach().clone())
+    th.manual_seed(1)
+    model._solve_mean_head(inputs, targets)
+    # The same rows per member as the solve drew
+    th.manual_seed(1)
+    if bootstrap:
+        index = model._member_indices(40)
+        rows, row_targets = inputs[index], targets[index]
+    else:
+        rows, row_targets = inputs.expand(3, 40, 2), targets.expand(3, 40, 1)
+    with th.no_grad():
+        hidden = model.activation(model._members_mlp(rows, list(zip(model.weights, model.biases))[:-1]))
+        design = th.cat([hidden, th.ones_like(hidden[..., :1])], dim=-1).double()
+        residual = (row_targets - model.prior_mean(rows)).double()
+    solved = th.cat([weight[..., :1], bias[..., :1]], dim=1).detach().double()
+    # Closed form: the gradient of |F W - Y|^2 + r |W - W_0|^2 vanishes at the solution
+    gradient = design.mT @ (design @ solved - residual) + ensemble_module.MEAN_HEAD_RIDGE * (solved - start.double())
+    assert float(gradient.abs().max()) < 1e-4
+    # The variance outputs are the steps' alone
+    th.testing.assert_close(weight[..., 1:], variance_head[0])
+    th.testing.assert_close(bias[..., 1:], variance_head[1])
+
+
+def test_least_squares_mean_head_fits_noiseless_data_closer_than_the_steps_alone():
+    x = np.linspace(-3.0, 3.0, 80)
+    y = np.where(x < 0, 0.5 * x, np.sin(2 * x))
+    errors = {}
+    for head in ("gradient", "least_squares"):
+        th.manual_seed(0)
+        model = EnsembleDynamics(OBS_1D, ACT_1D, n_members=5, learning_rate=1e-2, mean_head=head)
+        dataset = model.make_dataset()
+        dataset.add(np.zeros((len(x), 1)), x[:, None], y[:, None])
+        model.fit(dataset, 100)
+        inputs, targets = model.normalized_data(dataset)
+        with th.no_grad():
+            errors[head] = float((targets - model(inputs)[0]).pow(2).mean())
+    assert errors["least_squares"] < 0.1 * errors["gradient"]
+    with pytest.raises(ValueError, match="mean_head"):
+        EnsembleDynamics(OBS_1D, ACT_1D, mean_head="exact")

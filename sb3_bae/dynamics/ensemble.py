@@ -20,12 +20,20 @@ __all__ = [
     "EVIDENCE_MIN_NOISE",
     "EVIDENCE_POINTS",
     "EVIDENCE_STEPS",
+    "MEAN_HEADS",
+    "MEAN_HEAD_RIDGE",
     "PRIOR_FOURIER_FEATURES",
     "PRIOR_FUNCTIONS",
     "RESIDUAL_NEIGHBOURS",
     "VARIANCE_FLOORS",
     "EnsembleDynamics",
 ]
+
+MEAN_HEADS = ("gradient", "least_squares")
+# ``mean_head="least_squares"``: the weight of the penalty that ties each member's solved mean head to the weights
+# its gradient steps left (normalised units). Small, so that the data decide every direction they determine; the
+# directions they do not determine keep each member's own weights, and with them the members' disagreement.
+MEAN_HEAD_RIDGE = 1e-3
 
 VARIANCE_FLOORS = ("learned", "residual", "median_residual", "local_residual")
 # Training inputs whose error floors a prediction under ``variance_floor="local_residual"``: a few, so that one
@@ -134,6 +142,16 @@ class EnsembleDynamics(DynamicsModel):
         floor that the fit cannot move sets how small a difference counts. Screened with the pairwise-KL estimate
         at -4 (docs/results/chain_screens/README.md): worse on Unichain100-v0 (1/8 against 4/8), since it mutes
         the disagreement beyond the frontier as well
+    :param mean_head: how each member's last layer's mean outputs are fitted: ``"gradient"``, by the Adam steps
+        with the rest of the member (the paper's ensemble); ``"least_squares"``, solved after the steps of every
+        ``fit`` on all the data (each member's own bootstrap resample with ``bootstrap``), a ridge regression of the
+        targets minus the member's prior (``prior_scale``) on the member's last hidden features, its weights pulled
+        towards those the steps left (``MEAN_HEAD_RIDGE``). The variance outputs and the hidden layers stay trained by
+        the steps. A few dozen Adam steps per fit leave the members' means far from the data on noiseless dynamics
+        (on Unichain100-v0 a median error of 0.004-0.021 in ``y`` per action against the GP's 0.0005, and imagined
+        draws whose noise, floored by that error, is as large as a move along the chain; session 35); the solve
+        fits what the features can represent, while off the data each member keeps its own features, prior and
+        undetermined weights, and so its disagreement
     :param prior_scale: weight of each member's randomised prior function (Osband et al., 2018): a fixed MLP of the
         members' shape (or a GP draw, see ``prior_function``), drawn at construction and never trained, whose output
         times ``prior_scale`` is added to the member's mean (both in the normalised units of the model's inputs and
@@ -199,6 +217,7 @@ class EnsembleDynamics(DynamicsModel):
         information_measure: str = "jensen_renyi",
         member_sampling: str = "step",
         variance_floor: str = "learned",
+        mean_head: str = "gradient",
         prior_scale: float = 0.0,
         prediction_min_log_var: float | None = None,
         prior_function: str = "mlp",
@@ -223,6 +242,8 @@ class EnsembleDynamics(DynamicsModel):
             raise ValueError(f"member_sampling must be 'step', 'trajectory' or 'mean', got {member_sampling!r}")
         if variance_floor not in VARIANCE_FLOORS:
             raise ValueError(f"variance_floor must be one of {VARIANCE_FLOORS}, got {variance_floor!r}")
+        if mean_head not in MEAN_HEADS:
+            raise ValueError(f"mean_head must be one of {MEAN_HEADS}, got {mean_head!r}")
         if prediction_min_log_var is not None and not math.isfinite(prediction_min_log_var):
             raise ValueError(f"prediction_min_log_var must be a finite number or None, got {prediction_min_log_var!r}")
         if not _is_real(prior_scale) or not 0 <= prior_scale < math.inf:
@@ -262,6 +283,7 @@ class EnsembleDynamics(DynamicsModel):
         self.information_measure = information_measure
         self.member_sampling = member_sampling
         self.variance_floor = variance_floor
+        self.mean_head = mean_head
         self.prediction_min_log_var = None if prediction_min_log_var is None else float(prediction_min_log_var)
         self.prior_scale = float(prior_scale)
         self.prior_function = prior_function
@@ -508,6 +530,8 @@ class EnsembleDynamics(DynamicsModel):
             loss.backward()
             self.optimizer.step()
             total += float(nll.detach()) / self.n_members
+        if self.mean_head == "least_squares" and n_steps > 0:
+            self._solve_mean_head(inputs, targets)
         if self.variance_floor != "learned":
             with th.no_grad():
                 means, _ = self(inputs)
@@ -522,6 +546,33 @@ class EnsembleDynamics(DynamicsModel):
                     self._residual_inputs = inputs.detach().clone()
                     self._residual_errors = squared_errors.mean(dim=0)
         return total / max(n_steps, 1)
+
+    @th.no_grad()
+    def _solve_mean_head(self, inputs: th.Tensor, targets: th.Tensor) -> None:
+        """
+        Set every member's last-layer mean weights and biases to the ridge regression of ``targets`` minus its prior
+        on its last hidden features, shrunk towards their current values (``mean_head="least_squares"``):
+        ``W = (F^T F + r I)^-1 (F^T Y + r W_0)`` with ``F`` the features and a column of ones, ``r = MEAN_HEAD_RIDGE``.
+        """
+        layers = list(zip(self.weights, self.biases))
+        if self.bootstrap:
+            index = self._member_indices(inputs.shape[0])
+            inputs, targets = inputs[index], targets[index]
+        else:
+            targets = targets.expand(self.n_members, *targets.shape)
+        features = self._per_member(inputs)
+        if len(layers) > 1:
+            features = self.activation(self._members_mlp(inputs, layers[:-1]))
+        if self.prior_scale > 0:
+            targets = targets - self.prior_scale * self.prior_mean(inputs)
+        # In float64: the normal equations square the features' condition number.
+        design = th.cat([features, th.ones_like(features[..., :1])], dim=-1).double()
+        weight, bias = layers[-1]
+        current = th.cat([weight[..., : self.obs_dim], bias[..., : self.obs_dim]], dim=1).double()
+        gram = design.mT @ design + MEAN_HEAD_RIDGE * th.eye(design.shape[-1], dtype=th.float64, device=design.device)
+        solved = th.linalg.solve(gram, design.mT @ targets.double() + MEAN_HEAD_RIDGE * current).to(weight.dtype)
+        weight[..., : self.obs_dim] = solved[:, :-1]
+        bias[..., : self.obs_dim] = solved[:, -1:]
 
     def _predictive(self, inputs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """``forward`` with the log-variances raised to ``variance_floor`` and ``prediction_min_log_var`` (not in training)."""
