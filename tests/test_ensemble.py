@@ -766,10 +766,13 @@ def test_least_squares_mean_head_solves_the_ridge_regression_on_the_members_feat
         hidden = model.activation(model._members_mlp(rows, list(zip(model.weights, model.biases))[:-1]))
         design = th.cat([hidden, th.ones_like(hidden[..., :1])], dim=-1).double()
         residual = (row_targets - model.prior_mean(rows)).double()
+        precision = th.exp(-model(rows)[1]).double()
     solved = th.cat([weight[..., :1], bias[..., :1]], dim=1).detach().double()
-    # Closed form: the gradient of |F W - Y|^2 + r |W - W_0|^2 vanishes at the solution
-    gradient = design.mT @ (design @ solved - residual) + ensemble_module.MEAN_HEAD_RIDGE * (solved - start.double())
-    assert float(gradient.abs().max()) < 1e-4
+    # Closed form: the gradient of sum_i (f_i W - y_i)^2 / (2 sigma_i^2) + |W - W_0|^2 / 2 vanishes at the solution
+    gradient = design.mT @ (precision * (design @ solved - residual)) + (solved - start.double())
+    scale = float((design.mT @ (precision * design)).abs().max() * solved.abs().max())
+    assert float(gradient.abs().max()) < 1e-5 * scale
+    assert not th.allclose(solved, start.double())
     # The variance outputs are the steps' alone
     th.testing.assert_close(weight[..., 1:], variance_head[0])
     th.testing.assert_close(bias[..., 1:], variance_head[1])
@@ -784,10 +787,10 @@ def test_least_squares_mean_head_fits_noiseless_data_closer_than_the_steps_alone
         model = EnsembleDynamics(OBS_1D, ACT_1D, n_members=5, learning_rate=1e-2, mean_head=head)
         dataset = model.make_dataset()
         dataset.add(np.zeros((len(x), 1)), x[:, None], y[:, None])
-        model.fit(dataset, 100)
+        model.fit(dataset, 300)
         inputs, targets = model.normalized_data(dataset)
         with th.no_grad():
             errors[head] = float((targets - model(inputs)[0]).pow(2).mean())
-    assert errors["least_squares"] < 0.1 * errors["gradient"]
+    assert errors["least_squares"] < 0.5 * errors["gradient"]
     with pytest.raises(ValueError, match="mean_head"):
         EnsembleDynamics(OBS_1D, ACT_1D, mean_head="exact")

@@ -21,7 +21,6 @@ __all__ = [
     "EVIDENCE_POINTS",
     "EVIDENCE_STEPS",
     "MEAN_HEADS",
-    "MEAN_HEAD_RIDGE",
     "PRIOR_FOURIER_FEATURES",
     "PRIOR_FUNCTIONS",
     "RESIDUAL_NEIGHBOURS",
@@ -30,10 +29,6 @@ __all__ = [
 ]
 
 MEAN_HEADS = ("gradient", "least_squares")
-# ``mean_head="least_squares"``: the weight of the penalty that ties each member's solved mean head to the weights
-# its gradient steps left (normalised units). Small, so that the data decide every direction they determine; the
-# directions they do not determine keep each member's own weights, and with them the members' disagreement.
-MEAN_HEAD_RIDGE = 1e-3
 
 VARIANCE_FLOORS = ("learned", "residual", "median_residual", "local_residual")
 # Training inputs whose error floors a prediction under ``variance_floor="local_residual"``: a few, so that one
@@ -143,15 +138,15 @@ class EnsembleDynamics(DynamicsModel):
         at -4 (docs/results/chain_screens/README.md): worse on Unichain100-v0 (1/8 against 4/8), since it mutes
         the disagreement beyond the frontier as well
     :param mean_head: how each member's last layer's mean outputs are fitted: ``"gradient"``, by the Adam steps
-        with the rest of the member (the paper's ensemble); ``"least_squares"``, solved after the steps of every
-        ``fit`` on all the data (each member's own bootstrap resample with ``bootstrap``), a ridge regression of the
-        targets minus the member's prior (``prior_scale``) on the member's last hidden features, its weights pulled
-        towards those the steps left (``MEAN_HEAD_RIDGE``). The variance outputs and the hidden layers stay trained by
-        the steps. A few dozen Adam steps per fit leave the members' means far from the data on noiseless dynamics
+        with the rest of the member (the paper's ensemble); ``"least_squares"``, also solved after the steps of every
+        ``fit``: the mean weights that minimise the member's Gaussian NLL summed over all the data (its own bootstrap
+        resample with ``bootstrap``), given its hidden layers, variance outputs and prior, plus a unit Gaussian
+        penalty towards the weights the steps left, a weighted ridge regression. The variance outputs and the hidden
+        layers stay the steps' alone. A few dozen Adam steps per fit leave the members' means far from noiseless data
         (on Unichain100-v0 a median error of 0.004-0.021 in ``y`` per action against the GP's 0.0005, and imagined
-        draws whose noise, floored by that error, is as large as a move along the chain; session 35); the solve
-        fits what the features can represent, while off the data each member keeps its own features, prior and
-        undetermined weights, and so its disagreement
+        draws whose noise, floored by that error, is as large as a move along the chain; session 35); the solve fits
+        what the features can represent as closely as the member's predicted noise asks, while off the data each
+        member keeps its own features, prior and undetermined weights, and so its disagreement
     :param prior_scale: weight of each member's randomised prior function (Osband et al., 2018): a fixed MLP of the
         members' shape (or a GP draw, see ``prior_function``), drawn at construction and never trained, whose output
         times ``prior_scale`` is added to the member's mean (both in the normalised units of the model's inputs and
@@ -550,9 +545,12 @@ class EnsembleDynamics(DynamicsModel):
     @th.no_grad()
     def _solve_mean_head(self, inputs: th.Tensor, targets: th.Tensor) -> None:
         """
-        Set every member's last-layer mean weights and biases to the ridge regression of ``targets`` minus its prior
-        on its last hidden features, shrunk towards their current values (``mean_head="least_squares"``):
-        ``W = (F^T F + r I)^-1 (F^T Y + r W_0)`` with ``F`` the features and a column of ones, ``r = MEAN_HEAD_RIDGE``.
+        Set every member's last-layer mean weights and biases to the minimiser of its Gaussian NLL summed over the
+        data, given its hidden layers and variance outputs, plus ``|W - W_0|^2 / 2`` (``mean_head="least_squares"``):
+        the weighted ridge regression ``W = (F^T D F + I)^-1 (F^T D Y + W_0)``, with ``F`` the last hidden features
+        and a column of ones, ``D`` the member's predicted precisions, ``Y`` the targets minus its prior and ``W_0``
+        the weights the steps left. Where the member predicts little noise the data decide the fit; where it predicts
+        much, the fit keeps closer to ``W_0`` instead of following the noise.
         """
         layers = list(zip(self.weights, self.biases))
         if self.bootstrap:
@@ -563,14 +561,20 @@ class EnsembleDynamics(DynamicsModel):
         features = self._per_member(inputs)
         if len(layers) > 1:
             features = self.activation(self._members_mlp(inputs, layers[:-1]))
+        _, log_var = self(inputs)
         if self.prior_scale > 0:
             targets = targets - self.prior_scale * self.prior_mean(inputs)
-        # In float64: the normal equations square the features' condition number.
+        # In float64: precisions of noiseless data reach e^10, and the normal equations square the condition number.
         design = th.cat([features, th.ones_like(features[..., :1])], dim=-1).double()
         weight, bias = layers[-1]
         current = th.cat([weight[..., : self.obs_dim], bias[..., : self.obs_dim]], dim=1).double()
-        gram = design.mT @ design + MEAN_HEAD_RIDGE * th.eye(design.shape[-1], dtype=th.float64, device=design.device)
-        solved = th.linalg.solve(gram, design.mT @ targets.double() + MEAN_HEAD_RIDGE * current).to(weight.dtype)
+        eye = th.eye(design.shape[-1], dtype=th.float64, device=design.device)
+        # One weighted regression per member and output: (n_members, obs_dim, features, features).
+        precision = (-log_var).double().exp().mT.unsqueeze(-1)  # (n_members, obs_dim, n, 1)
+        weighted = design.unsqueeze(1) * precision
+        gram = weighted.mT @ design.unsqueeze(1) + eye
+        rhs = (weighted.mT @ targets.double().mT.unsqueeze(-1)).squeeze(-1) + current.mT
+        solved = th.linalg.solve(gram, rhs).mT.to(weight.dtype)  # (n_members, features, obs_dim)
         weight[..., : self.obs_dim] = solved[:, :-1]
         bias[..., : self.obs_dim] = solved[:, -1:]
 
