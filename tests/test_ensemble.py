@@ -747,7 +747,14 @@ def test_median_residual_floor_is_not_raised_by_a_few_transitions_no_member_fits
 def test_least_squares_mean_head_solves_the_ridge_regression_on_the_members_features(bootstrap):
     th.manual_seed(0)
     model = EnsembleDynamics(
-        OBS_1D, ACT_1D, n_members=3, bootstrap=bootstrap, mean_head="least_squares", prior_scale=1.0, prior_function="fourier"
+        OBS_1D,
+        ACT_1D,
+        n_members=3,
+        bootstrap=bootstrap,
+        mean_head="least_squares",
+        mean_head_penalty=0.5,
+        prior_scale=1.0,
+        prior_function="fourier",
     )
     inputs, targets = th.randn(40, 2), th.randn(40, 1)
     weight, bias = model.weights[-1], model.biases[-1]
@@ -768,9 +775,9 @@ def test_least_squares_mean_head_solves_the_ridge_regression_on_the_members_feat
         residual = (row_targets - model.prior_mean(rows)).double()
         precision = th.exp(-model(rows)[1]).double()
     solved = th.cat([weight[..., :1], bias[..., :1]], dim=1).detach().double()
-    # Closed form: the gradient of sum_i (f_i W - y_i)^2 / (2 sigma_i^2) + |W - W_0|^2 / 2 vanishes at the solution
-    gradient = design.mT @ (precision * (design @ solved - residual)) + (solved - start.double())
-    scale = float((design.mT @ (precision * design)).abs().max() * solved.abs().max())
+    # Closed form: the gradient of mean_i (f_i W - y_i)^2 / (2 sigma_i^2) + p |W - W_0|^2 / 2 vanishes at the solution
+    gradient = design.mT @ (precision * (design @ solved - residual)) / 40 + 0.5 * (solved - start.double())
+    scale = float((design.mT @ (precision * design)).abs().max() * solved.abs().max()) / 40
     assert float(gradient.abs().max()) < 1e-5 * scale
     assert not th.allclose(solved, start.double())
     # The variance outputs are the steps' alone
@@ -784,7 +791,7 @@ def test_least_squares_mean_head_fits_noiseless_data_closer_than_the_steps_alone
     errors = {}
     for head in ("gradient", "least_squares"):
         th.manual_seed(0)
-        model = EnsembleDynamics(OBS_1D, ACT_1D, n_members=5, learning_rate=1e-2, mean_head=head)
+        model = EnsembleDynamics(OBS_1D, ACT_1D, n_members=5, learning_rate=1e-2, mean_head=head, mean_head_penalty=1e-2)
         dataset = model.make_dataset()
         dataset.add(np.zeros((len(x), 1)), x[:, None], y[:, None])
         model.fit(dataset, 300)
@@ -794,3 +801,5 @@ def test_least_squares_mean_head_fits_noiseless_data_closer_than_the_steps_alone
     assert errors["least_squares"] < 0.5 * errors["gradient"]
     with pytest.raises(ValueError, match="mean_head"):
         EnsembleDynamics(OBS_1D, ACT_1D, mean_head="exact")
+    with pytest.raises(ValueError, match="mean_head_penalty"):
+        EnsembleDynamics(OBS_1D, ACT_1D, mean_head="least_squares", mean_head_penalty=0.0)

@@ -142,7 +142,8 @@ class EnsembleDynamics(DynamicsModel):
         ``fit``: the mean weights that minimise the member's Gaussian NLL summed over all the data (its own bootstrap
         resample with ``bootstrap``), given its hidden layers, variance outputs and prior, plus a unit Gaussian
         penalty towards the weights the steps left, a weighted ridge regression. The variance outputs and the hidden
-        layers stay the steps' alone. A few dozen Adam steps per fit leave the members' means far from noiseless data
+        layers stay the steps' alone (``mean_head_penalty``: the penalty's weight against the NLL averaged over the
+        data). A few dozen Adam steps per fit leave the members' means far from noiseless data
         (on Unichain100-v0 a median error of 0.004-0.021 in ``y`` per action against the GP's 0.0005, and imagined
         draws whose noise, floored by that error, is as large as a move along the chain; session 35); the solve fits
         what the features can represent as closely as the member's predicted noise asks, while off the data each
@@ -213,6 +214,7 @@ class EnsembleDynamics(DynamicsModel):
         member_sampling: str = "step",
         variance_floor: str = "learned",
         mean_head: str = "gradient",
+        mean_head_penalty: float = 1.0,
         prior_scale: float = 0.0,
         prediction_min_log_var: float | None = None,
         prior_function: str = "mlp",
@@ -239,6 +241,8 @@ class EnsembleDynamics(DynamicsModel):
             raise ValueError(f"variance_floor must be one of {VARIANCE_FLOORS}, got {variance_floor!r}")
         if mean_head not in MEAN_HEADS:
             raise ValueError(f"mean_head must be one of {MEAN_HEADS}, got {mean_head!r}")
+        if not _is_positive_finite(mean_head_penalty):
+            raise ValueError(f"mean_head_penalty must be a finite positive number, got {mean_head_penalty!r}")
         if prediction_min_log_var is not None and not math.isfinite(prediction_min_log_var):
             raise ValueError(f"prediction_min_log_var must be a finite number or None, got {prediction_min_log_var!r}")
         if not _is_real(prior_scale) or not 0 <= prior_scale < math.inf:
@@ -279,6 +283,7 @@ class EnsembleDynamics(DynamicsModel):
         self.member_sampling = member_sampling
         self.variance_floor = variance_floor
         self.mean_head = mean_head
+        self.mean_head_penalty = float(mean_head_penalty)
         self.prediction_min_log_var = None if prediction_min_log_var is None else float(prediction_min_log_var)
         self.prior_scale = float(prior_scale)
         self.prior_function = prior_function
@@ -545,12 +550,13 @@ class EnsembleDynamics(DynamicsModel):
     @th.no_grad()
     def _solve_mean_head(self, inputs: th.Tensor, targets: th.Tensor) -> None:
         """
-        Set every member's last-layer mean weights and biases to the minimiser of its Gaussian NLL summed over the
-        data, given its hidden layers and variance outputs, plus ``|W - W_0|^2 / 2`` (``mean_head="least_squares"``):
-        the weighted ridge regression ``W = (F^T D F + I)^-1 (F^T D Y + W_0)``, with ``F`` the last hidden features
-        and a column of ones, ``D`` the member's predicted precisions, ``Y`` the targets minus its prior and ``W_0``
-        the weights the steps left. Where the member predicts little noise the data decide the fit; where it predicts
-        much, the fit keeps closer to ``W_0`` instead of following the noise.
+        Set every member's last-layer mean weights and biases to the minimiser of its Gaussian NLL averaged over the
+        data, given its hidden layers and variance outputs, plus ``p |W - W_0|^2 / 2`` with ``p = mean_head_penalty``
+        (``mean_head="least_squares"``): the weighted ridge regression ``W = (F^T D F + n p I)^-1 (F^T D Y + n p W_0)``,
+        with ``F`` the last hidden features of the ``n`` rows and a column of ones, ``D`` the member's predicted
+        precisions, ``Y`` the targets minus its prior and ``W_0`` the weights the steps left. Where the member
+        predicts little noise the data decide the fit; where it predicts much, the fit keeps closer to ``W_0``
+        instead of following the noise.
         """
         layers = list(zip(self.weights, self.biases))
         if self.bootstrap:
@@ -572,8 +578,11 @@ class EnsembleDynamics(DynamicsModel):
         # One weighted regression per member and output: (n_members, obs_dim, features, features).
         precision = (-log_var).double().exp().mT.unsqueeze(-1)  # (n_members, obs_dim, n, 1)
         weighted = design.unsqueeze(1) * precision
-        gram = weighted.mT @ design.unsqueeze(1) + eye
-        rhs = (weighted.mT @ targets.double().mT.unsqueeze(-1)).squeeze(-1) + current.mT
+        # The NLL averaged over the rows, as the steps' loss is, so that the penalty weighs against the data as a
+        # whole whatever their number.
+        penalty = self.mean_head_penalty * design.shape[-2]
+        gram = weighted.mT @ design.unsqueeze(1) + penalty * eye
+        rhs = (weighted.mT @ targets.double().mT.unsqueeze(-1)).squeeze(-1) + penalty * current.mT
         solved = th.linalg.solve(gram, rhs).mT.to(weight.dtype)  # (n_members, features, obs_dim)
         weight[..., : self.obs_dim] = solved[:, :-1]
         bias[..., : self.obs_dim] = solved[:, -1:]
