@@ -743,8 +743,9 @@ def test_median_residual_floor_is_not_raised_by_a_few_transitions_no_member_fits
     assert bool((variances >= floor_env_units * (1 - 1e-5)).all())
 
 
-@pytest.mark.parametrize("bootstrap", [False, True])
-def test_least_squares_mean_head_solves_the_ridge_regression_on_the_members_features(bootstrap):
+@pytest.mark.parametrize(("bootstrap", "max_rows"), [(False, 512), (True, 512), (False, 25), (True, 25)])
+def test_least_squares_mean_head_solves_the_ridge_regression_on_the_members_features(bootstrap, max_rows, monkeypatch):
+    monkeypatch.setattr(ensemble_module, "MEAN_HEAD_ROWS", max_rows)
     th.manual_seed(0)
     model = EnsembleDynamics(
         OBS_1D,
@@ -765,10 +766,13 @@ def test_least_squares_mean_head_solves_the_ridge_regression_on_the_members_feat
     # The same rows per member as the solve drew
     th.manual_seed(1)
     if bootstrap:
-        index = model._member_indices(40)
+        index = model._member_indices(40)[:, :max_rows]
         rows, row_targets = inputs[index], targets[index]
     else:
-        rows, row_targets = inputs.expand(3, 40, 2), targets.expand(3, 40, 1)
+        subset = th.randperm(40)[:max_rows] if max_rows < 40 else th.arange(40)
+        rows, row_targets = inputs[subset].expand(3, -1, 2), targets[subset].expand(3, -1, 1)
+    n_rows = rows.shape[1]
+    assert n_rows == min(40, max_rows)
     with th.no_grad():
         hidden = model.activation(model._members_mlp(rows, list(zip(model.weights, model.biases))[:-1]))
         design = th.cat([hidden, th.ones_like(hidden[..., :1])], dim=-1).double()
@@ -776,8 +780,8 @@ def test_least_squares_mean_head_solves_the_ridge_regression_on_the_members_feat
         precision = th.exp(-model(rows)[1]).double()
     solved = th.cat([weight[..., :1], bias[..., :1]], dim=1).detach().double()
     # Closed form: the gradient of mean_i (f_i W - y_i)^2 / (2 sigma_i^2) + p |W - W_0|^2 / 2 vanishes at the solution
-    gradient = design.mT @ (precision * (design @ solved - residual)) / 40 + 0.5 * (solved - start.double())
-    scale = float((design.mT @ (precision * design)).abs().max() * solved.abs().max()) / 40
+    gradient = design.mT @ (precision * (design @ solved - residual)) / n_rows + 0.5 * (solved - start.double())
+    scale = float((design.mT @ (precision * design)).abs().max() * solved.abs().max()) / n_rows
     assert float(gradient.abs().max()) < 1e-5 * scale
     assert not th.allclose(solved, start.double())
     # The variance outputs are the steps' alone

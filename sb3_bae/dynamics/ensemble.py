@@ -21,6 +21,7 @@ __all__ = [
     "EVIDENCE_POINTS",
     "EVIDENCE_STEPS",
     "MEAN_HEADS",
+    "MEAN_HEAD_ROWS",
     "PRIOR_FOURIER_FEATURES",
     "PRIOR_FUNCTIONS",
     "RESIDUAL_NEIGHBOURS",
@@ -29,6 +30,9 @@ __all__ = [
 ]
 
 MEAN_HEADS = ("gradient", "least_squares")
+# ``mean_head="least_squares"`` solves on at most MEAN_HEAD_ROWS transitions, drawn afresh at every fit, so that a
+# solve costs the same in long runs (its cost grows with the rows: 0.18 s a fit at 4000 maze transitions).
+MEAN_HEAD_ROWS = 512
 
 VARIANCE_FLOORS = ("learned", "residual", "median_residual", "local_residual")
 # Training inputs whose error floors a prediction under ``variance_floor="local_residual"``: a few, so that one
@@ -139,15 +143,18 @@ class EnsembleDynamics(DynamicsModel):
         the disagreement beyond the frontier as well
     :param mean_head: how each member's last layer's mean outputs are fitted: ``"gradient"``, by the Adam steps
         with the rest of the member (the paper's ensemble); ``"least_squares"``, also solved after the steps of every
-        ``fit``: the mean weights that minimise the member's Gaussian NLL summed over all the data (its own bootstrap
-        resample with ``bootstrap``), given its hidden layers, variance outputs and prior, plus a unit Gaussian
-        penalty towards the weights the steps left, a weighted ridge regression. The variance outputs and the hidden
-        layers stay the steps' alone (``mean_head_penalty``: the penalty's weight against the NLL averaged over the
-        data). A few dozen Adam steps per fit leave the members' means far from noiseless data
-        (on Unichain100-v0 a median error of 0.004-0.021 in ``y`` per action against the GP's 0.0005, and imagined
-        draws whose noise, floored by that error, is as large as a move along the chain; session 35); the solve fits
-        what the features can represent as closely as the member's predicted noise asks, while off the data each
-        member keeps its own features, prior and undetermined weights, and so its disagreement
+        ``fit``: the mean weights that minimise the member's Gaussian NLL averaged over the data (at most
+        ``MEAN_HEAD_ROWS`` transitions drawn at random; its own bootstrap resample with ``bootstrap``), given its
+        hidden layers, variance outputs and prior, plus a Gaussian penalty of weight ``mean_head_penalty`` towards the
+        weights the steps left: a weighted ridge regression. The variance outputs and the hidden layers stay the
+        steps' alone. A few dozen Adam steps per fit leave the members' means far from noiseless data (on
+        Unichain100-v0 a median error of 0.004-0.021 in ``y`` per action against the GP's 0.0005, and imagined draws
+        whose noise, floored by that error, is as large as a move along the chain; session 35); the solve fits what
+        the features can represent as closely as the member's predicted noise asks, while off the data each member
+        keeps its own features, prior and undetermined weights, and so its disagreement
+    :param mean_head_penalty: the weight of ``mean_head="least_squares"``'s penalty ``|W - W_0|^2 / 2`` against the
+        NLL averaged over the data: small lets the solve follow noisy data closely (on the noisy Unichain-v0 a
+        penalty of ``1 / n`` solved 11/20 seeds, 1.0 19/20; docs/results/chain_screens/README.md, session 36)
     :param prior_scale: weight of each member's randomised prior function (Osband et al., 2018): a fixed MLP of the
         members' shape (or a GP draw, see ``prior_function``), drawn at construction and never trained, whose output
         times ``prior_scale`` is added to the member's mean (both in the normalised units of the model's inputs and
@@ -374,11 +381,15 @@ class EnsembleDynamics(DynamicsModel):
         mean, raw_log_var = self._members_mlp(inputs, layers).split(self.obs_dim, dim=-1)
         if self.prior_scale > 0:
             mean = mean + self.prior_scale * self.prior_mean(inputs)
-        # Soft clamp between the learned bounds (PETS, appendix A.1): smooth, so gradients never vanish. The result
-        # lies in [min, max + softplus(min - max)], the excess (e^-(max - min)) being negligible.
+        return mean, self._bounded_log_var(raw_log_var)
+
+    def _bounded_log_var(self, raw_log_var: th.Tensor) -> th.Tensor:
+        """
+        The soft clamp between the learned bounds (PETS, appendix A.1): smooth, so gradients never vanish. The
+        result lies in [min, max + softplus(min - max)], the excess (e^-(max - min)) being negligible.
+        """
         log_var = self.max_log_var - nn.functional.softplus(self.max_log_var - raw_log_var)
-        log_var = self.min_log_var + nn.functional.softplus(log_var - self.min_log_var)
-        return mean, log_var
+        return self.min_log_var + nn.functional.softplus(log_var - self.min_log_var)
 
     def _prior_lengthscales(self) -> th.Tensor:
         """The fixed Fourier prior's lengthscale per input, ``(input_dim,)``: the state's, then the action's."""
@@ -559,31 +570,40 @@ class EnsembleDynamics(DynamicsModel):
         instead of following the noise.
         """
         layers = list(zip(self.weights, self.biases))
+        n = inputs.shape[0]
         if self.bootstrap:
-            index = self._member_indices(inputs.shape[0])
+            index = self._member_indices(n)[:, :MEAN_HEAD_ROWS]
             inputs, targets = inputs[index], targets[index]
         else:
+            if n > MEAN_HEAD_ROWS:
+                subset = th.randperm(n, device=self.device)[:MEAN_HEAD_ROWS]
+                inputs, targets = inputs[subset], targets[subset]
             targets = targets.expand(self.n_members, *targets.shape)
         features = self._per_member(inputs)
         if len(layers) > 1:
             features = self.activation(self._members_mlp(inputs, layers[:-1]))
-        _, log_var = self(inputs)
+        weight, bias = layers[-1]
+        log_var = self._bounded_log_var(th.baddbmm(bias[..., self.obs_dim :], features, weight[..., self.obs_dim :]))
         if self.prior_scale > 0:
             targets = targets - self.prior_scale * self.prior_mean(inputs)
         # In float64: precisions of noiseless data reach e^10, and the normal equations square the condition number.
+        # One regression per member and output, (n_members * obs_dim, n, features), its rows scaled by the square
+        # roots of their precisions: the normal equations of the weighted least squares are then those of this one.
         design = th.cat([features, th.ones_like(features[..., :1])], dim=-1).double()
-        weight, bias = layers[-1]
+        n_rows, n_features = design.shape[-2:]
+        root_precision = (-0.5 * log_var).double().exp().mT.unsqueeze(-1)  # (n_members, obs_dim, n, 1)
+        scaled = (design.unsqueeze(1) * root_precision).reshape(-1, n_rows, n_features)
+        scaled_targets = (targets.double().mT.unsqueeze(-1) * root_precision).reshape(-1, n_rows, 1)
         current = th.cat([weight[..., : self.obs_dim], bias[..., : self.obs_dim]], dim=1).double()
-        eye = th.eye(design.shape[-1], dtype=th.float64, device=design.device)
-        # One weighted regression per member and output: (n_members, obs_dim, features, features).
-        precision = (-log_var).double().exp().mT.unsqueeze(-1)  # (n_members, obs_dim, n, 1)
-        weighted = design.unsqueeze(1) * precision
+        current = current.mT.reshape(-1, n_features, 1)
         # The NLL averaged over the rows, as the steps' loss is, so that the penalty weighs against the data as a
         # whole whatever their number.
-        penalty = self.mean_head_penalty * design.shape[-2]
-        gram = weighted.mT @ design.unsqueeze(1) + penalty * eye
-        rhs = (weighted.mT @ targets.double().mT.unsqueeze(-1)).squeeze(-1) + penalty * current.mT
-        solved = th.linalg.solve(gram, rhs).mT.to(weight.dtype)  # (n_members, features, obs_dim)
+        penalty = self.mean_head_penalty * n_rows
+        gram = th.baddbmm(
+            th.eye(n_features, dtype=th.float64, device=design.device), scaled.mT, scaled, alpha=1.0, beta=penalty
+        )
+        solved = th.linalg.solve(gram, th.baddbmm(current, scaled.mT, scaled_targets, beta=penalty))
+        solved = solved.reshape(self.n_members, self.obs_dim, n_features).mT.to(weight.dtype)
         weight[..., : self.obs_dim] = solved[:, :-1]
         bias[..., : self.obs_dim] = solved[:, -1:]
 
