@@ -53,7 +53,7 @@ class ModelFitProbe(ChainProbe):
             members_std = (log_var / 2).exp().median(dim=1).values.median(dim=0).values
 
             def raw(std: th.Tensor) -> list[float]:
-                return [round(float(value), 4) for value in std * scale]
+                return [round(float(value), 4) for value in (std * scale).detach()]
 
             lines.append(
                 f"  (theta, y) std: residual floor {raw(dynamics.residual_log_var.exp().sqrt())}, from the median "
