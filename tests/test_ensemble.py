@@ -743,24 +743,38 @@ def test_median_residual_floor_is_not_raised_by_a_few_transitions_no_member_fits
     assert bool((variances >= floor_env_units * (1 - 1e-5)).all())
 
 
-@pytest.mark.parametrize(("bootstrap", "max_rows"), [(False, 512), (True, 512), (False, 25), (True, 25)])
-def test_least_squares_mean_head_solves_the_ridge_regression_on_the_members_features(bootstrap, max_rows, monkeypatch):
+@pytest.mark.parametrize(
+    ("bootstrap", "max_rows", "obs_space", "hidden_sizes"),
+    [
+        (False, 512, OBS_1D, (32, 32)),
+        (True, 512, OBS_1D, (32, 32)),
+        (False, 25, OBS_1D, (32, 32)),
+        (True, 25, OBS_1D, (32, 32)),
+        (False, 512, spaces.Box(-10.0, 10.0, (3,)), (16,)),
+        (True, 25, spaces.Box(-10.0, 10.0, (3,)), ()),
+    ],
+)
+def test_least_squares_mean_head_solves_the_ridge_regression_on_the_members_features(
+    bootstrap, max_rows, obs_space, hidden_sizes, monkeypatch
+):
     monkeypatch.setattr(ensemble_module, "MEAN_HEAD_ROWS", max_rows)
     th.manual_seed(0)
     model = EnsembleDynamics(
-        OBS_1D,
+        obs_space,
         ACT_1D,
         n_members=3,
+        hidden_sizes=hidden_sizes,
         bootstrap=bootstrap,
         mean_head="least_squares",
         mean_head_penalty=0.5,
-        prior_scale=1.0,
+        prior_scale=0.7,
         prior_function="fourier",
     )
-    inputs, targets = th.randn(40, 2), th.randn(40, 1)
+    obs_dim = obs_space.shape[0]
+    inputs, targets = th.randn(40, obs_dim + 1), th.randn(40, obs_dim)
     weight, bias = model.weights[-1], model.biases[-1]
-    start = th.cat([weight[..., :1], bias[..., :1]], dim=1).detach().clone()
-    variance_head = (weight[..., 1:].detach().clone(), bias[..., 1:].detach().clone())
+    start = th.cat([weight[..., :obs_dim], bias[..., :obs_dim]], dim=1).detach().clone()
+    variance_head = (weight[..., obs_dim:].detach().clone(), bias[..., obs_dim:].detach().clone())
     th.manual_seed(1)
     model._solve_mean_head(inputs, targets)
     # The same rows per member as the solve drew
@@ -770,23 +784,28 @@ def test_least_squares_mean_head_solves_the_ridge_regression_on_the_members_feat
         rows, row_targets = inputs[index], targets[index]
     else:
         subset = th.randperm(40)[:max_rows] if max_rows < 40 else th.arange(40)
-        rows, row_targets = inputs[subset].expand(3, -1, 2), targets[subset].expand(3, -1, 1)
+        rows, row_targets = inputs[subset].expand(3, -1, -1), targets[subset].expand(3, -1, -1)
     n_rows = rows.shape[1]
     assert n_rows == min(40, max_rows)
     with th.no_grad():
-        hidden = model.activation(model._members_mlp(rows, list(zip(model.weights, model.biases))[:-1]))
+        hidden_layers = list(zip(model.weights, model.biases))[:-1]
+        hidden = model.activation(model._members_mlp(rows, hidden_layers)) if hidden_layers else rows
         design = th.cat([hidden, th.ones_like(hidden[..., :1])], dim=-1).double()
-        residual = (row_targets - model.prior_mean(rows)).double()
+        residual = (row_targets - 0.7 * model.prior_mean(rows)).double()
         precision = th.exp(-model(rows)[1]).double()
-    solved = th.cat([weight[..., :1], bias[..., :1]], dim=1).detach().double()
-    # Closed form: the gradient of mean_i (f_i W - y_i)^2 / (2 sigma_i^2) + p |W - W_0|^2 / 2 vanishes at the solution
-    gradient = design.mT @ (precision * (design @ solved - residual)) / n_rows + 0.5 * (solved - start.double())
-    scale = float((design.mT @ (precision * design)).abs().max() * solved.abs().max()) / n_rows
-    assert float(gradient.abs().max()) < 1e-5 * scale
+    solved = th.cat([weight[..., :obs_dim], bias[..., :obs_dim]], dim=1).detach().double()
+    # Closed form, per output d: the gradient of mean_i (f_i w_d - y_id)^2 / (2 sigma_id^2) + p |w_d - w_0d|^2 / 2
+    # vanishes at the solution
+    for d in range(obs_dim):
+        column = precision[..., d : d + 1]
+        gradient = design.mT @ (column * (design @ solved[..., d : d + 1] - residual[..., d : d + 1])) / n_rows
+        gradient = gradient + 0.5 * (solved[..., d : d + 1] - start[..., d : d + 1].double())
+        scale = float((design.mT @ (column * design)).abs().max() * solved.abs().max()) / n_rows
+        assert float(gradient.abs().max()) < 1e-5 * scale
     assert not th.allclose(solved, start.double())
     # The variance outputs are the steps' alone
-    th.testing.assert_close(weight[..., 1:], variance_head[0])
-    th.testing.assert_close(bias[..., 1:], variance_head[1])
+    th.testing.assert_close(weight[..., obs_dim:], variance_head[0])
+    th.testing.assert_close(bias[..., obs_dim:], variance_head[1])
 
 
 def test_least_squares_mean_head_fits_noiseless_data_closer_than_the_steps_alone():

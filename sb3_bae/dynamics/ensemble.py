@@ -596,8 +596,8 @@ class EnsembleDynamics(DynamicsModel):
         scaled_targets = (targets.double().mT.unsqueeze(-1) * root_precision).reshape(-1, n_rows, 1)
         current = th.cat([weight[..., : self.obs_dim], bias[..., : self.obs_dim]], dim=1).double()
         current = current.mT.reshape(-1, n_features, 1)
-        # The NLL averaged over the rows, as the steps' loss is, so that the penalty weighs against the data as a
-        # whole whatever their number.
+        # The NLL averaged over the rows (the steps' loss also averages over outputs and adds weight decay; each
+        # output's solve here is its own), so that the penalty weighs against the data as a whole whatever their number.
         penalty = self.mean_head_penalty * n_rows
         gram = th.baddbmm(
             th.eye(n_features, dtype=th.float64, device=design.device), scaled.mT, scaled, alpha=1.0, beta=penalty
