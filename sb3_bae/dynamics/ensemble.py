@@ -199,6 +199,12 @@ class EnsembleDynamics(DynamicsModel):
         however often the agent has been there (BAE DeepEns's failures on the chains, session 34). Below 1 it needs
         ``prior_function="fourier"`` with a fixed ``prior_lengthscale``, and every term at least one of the
         ``PRIOR_FOURIER_FEATURES`` features
+    :param input_noise: standard deviation of the Gaussian noise added to the state inputs of every training
+        minibatch, in the normalised units of the inputs (Bishop, 1995: training with input noise penalises the
+        members' gradients), the targets unchanged. Where the states seen lie on a curve (Unichain's
+        ``(theta, sin theta)``), nothing in the data ties a member's prediction across the curve, so the members
+        disagree a little way off it and imagined draws that leave the curve earn gain there; with noise each
+        member predicts near the curve what it predicts on it. 0: none (the default)
     """
 
     def __init__(
@@ -228,6 +234,7 @@ class EnsembleDynamics(DynamicsModel):
         prior_lengthscale: float | str = 1.0,
         prior_state_lengthscale: float | None = None,
         prior_interaction: float = 1.0,
+        input_noise: float = 0.0,
     ) -> None:
         super().__init__(observation_space, action_space, learning_rate=learning_rate)
         if n_members < 1:
@@ -254,6 +261,8 @@ class EnsembleDynamics(DynamicsModel):
             raise ValueError(f"prediction_min_log_var must be a finite number or None, got {prediction_min_log_var!r}")
         if not _is_real(prior_scale) or not 0 <= prior_scale < math.inf:
             raise ValueError(f"prior_scale must be a finite number >= 0, got {prior_scale!r}")
+        if not _is_real(input_noise) or not 0 <= input_noise < math.inf:
+            raise ValueError(f"input_noise must be a finite number >= 0, got {input_noise!r}")
         if prior_function not in PRIOR_FUNCTIONS:
             raise ValueError(f"prior_function must be one of {PRIOR_FUNCTIONS}, got {prior_function!r}")
         evidence = prior_lengthscale == "evidence"
@@ -291,6 +300,7 @@ class EnsembleDynamics(DynamicsModel):
         self.variance_floor = variance_floor
         self.mean_head = mean_head
         self.mean_head_penalty = float(mean_head_penalty)
+        self.input_noise = float(input_noise)
         self.prediction_min_log_var = None if prediction_min_log_var is None else float(prediction_min_log_var)
         self.prior_scale = float(prior_scale)
         self.prior_function = prior_function
@@ -529,7 +539,7 @@ class EnsembleDynamics(DynamicsModel):
                 order, position = self._member_indices(n), 0
             index = order[:, position : position + batch_size]
             position += batch_size
-            mean, log_var = self(inputs[index])
+            mean, log_var = self(self._jittered(inputs[index]))
             target = targets[index]
             # Gaussian NLL (constant dropped), averaged over rows and outputs, summed over members so that each
             # member's gradient does not depend on the ensemble size.
@@ -557,6 +567,13 @@ class EnsembleDynamics(DynamicsModel):
                     self._residual_inputs = inputs.detach().clone()
                     self._residual_errors = squared_errors.mean(dim=0)
         return total / max(n_steps, 1)
+
+    def _jittered(self, inputs: th.Tensor) -> th.Tensor:
+        """A training minibatch with ``input_noise`` Gaussian noise on its state inputs (normalised units); as given at 0."""
+        if self.input_noise == 0:
+            return inputs
+        state, action = inputs.split([self.obs_dim, inputs.shape[-1] - self.obs_dim], dim=-1)
+        return th.cat([state + self.input_noise * th.randn_like(state), action], dim=-1)
 
     @th.no_grad()
     def _solve_mean_head(self, inputs: th.Tensor, targets: th.Tensor) -> None:
