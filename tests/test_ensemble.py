@@ -826,3 +826,37 @@ def test_least_squares_mean_head_fits_noiseless_data_closer_than_the_steps_alone
         EnsembleDynamics(OBS_1D, ACT_1D, mean_head="exact")
     with pytest.raises(ValueError, match="mean_head_penalty"):
         EnsembleDynamics(OBS_1D, ACT_1D, mean_head="least_squares", mean_head_penalty=0.0)
+
+
+def test_input_noise_jitters_the_state_inputs_only():
+    model = EnsembleDynamics(OBS_2D, ACT_1D, n_members=3, input_noise=0.5)
+    inputs = th.randn(3, 4000, 3)
+    jittered = model._jittered(inputs)
+    assert th.equal(jittered[..., 2:], inputs[..., 2:])
+    assert float((jittered[..., :2] - inputs[..., :2]).std()) == pytest.approx(0.5, rel=0.05)
+    assert EnsembleDynamics(OBS_2D, ACT_1D, n_members=3)._jittered(inputs) is inputs
+    for bad in (-0.1, math.inf, "0.1"):
+        with pytest.raises(ValueError, match="input_noise"):
+            EnsembleDynamics(OBS_2D, ACT_1D, input_noise=bad)
+
+
+def test_input_noise_makes_the_members_agree_just_off_a_curve_the_states_lie_on():
+    # States on the curve (t, sin t), as Unichain's observations: without noise nothing ties a member's prediction
+    # across the curve, and its GP-draw prior varies there, so the members disagree a little way off it.
+    t = np.linspace(0.0, 3.0, 60)
+    obs = np.stack([t, np.sin(t)], axis=1)
+    next_obs = obs + np.stack([np.full_like(t, 0.1), 0.1 * np.cos(t)], axis=1)
+    query_t = np.linspace(0.2, 2.8, 20)
+    off_curve = th.as_tensor(np.stack([query_t, np.sin(query_t) + 0.3], axis=1), dtype=th.float32)
+    disagreement = {}
+    for noise in (0.0, 0.3):
+        th.manual_seed(0)
+        model = EnsembleDynamics(
+            OBS_2D, ACT_1D, n_members=5, learning_rate=1e-2, prior_scale=1.0, prior_function="fourier", input_noise=noise
+        )
+        dataset = model.make_dataset()
+        dataset.add(obs, np.zeros((len(t), 1)), next_obs)
+        model.fit(dataset, 300)
+        means, _ = model.predict_members(off_curve, th.zeros(len(query_t), 1))
+        disagreement[noise] = float(means.var(dim=0).sum(dim=-1).mean())
+    assert disagreement[0.3] < 0.25 * disagreement[0.0]
