@@ -831,13 +831,34 @@ def test_least_squares_mean_head_fits_noiseless_data_closer_than_the_steps_alone
 def test_input_noise_jitters_the_state_inputs_only():
     model = EnsembleDynamics(OBS_2D, ACT_1D, n_members=3, input_noise=0.5)
     inputs = th.randn(3, 4000, 3)
-    jittered = model._jittered(inputs)
+    noise_std = model._input_noise_std(th.randn(10, 2))
+    assert th.equal(noise_std, th.full((2,), 0.5))
+    jittered = model._jittered(inputs, noise_std)
     assert th.equal(jittered[..., 2:], inputs[..., 2:])
     assert float((jittered[..., :2] - inputs[..., :2]).std()) == pytest.approx(0.5, rel=0.05)
-    assert EnsembleDynamics(OBS_2D, ACT_1D, n_members=3)._jittered(inputs) is inputs
+    assert model._jittered(inputs, None) is inputs
+    assert EnsembleDynamics(OBS_2D, ACT_1D, n_members=3)._input_noise_std(th.randn(10, 2)) is None
     for bad in (-0.1, math.inf, "0.1"):
         with pytest.raises(ValueError, match="input_noise"):
             EnsembleDynamics(OBS_2D, ACT_1D, input_noise=bad)
+    with pytest.raises(ValueError, match="input_noise_unit"):
+        EnsembleDynamics(OBS_2D, ACT_1D, input_noise=0.1, input_noise_unit="state_std")
+
+
+def test_input_noise_in_median_steps_is_the_median_change_of_each_state_variable_in_input_units():
+    # Unit steps along x, one far jump in ten (a noisy TV's): the median step ignores the jumps that stretch x's spread.
+    rng = np.random.default_rng(0)
+    n = 201  # odd: numpy's median and torch's agree
+    obs = np.stack([np.arange(n, dtype=float), rng.uniform(-1.0, 1.0, n)], axis=1)
+    steps = np.stack([np.ones(n), 0.1 * rng.standard_normal(n)], axis=1)
+    steps[::10, 0] = 40.0
+    model = EnsembleDynamics(OBS_2D, ACT_1D, n_members=2, input_noise=2.0, input_noise_unit="median_step")
+    dataset = model.make_dataset()
+    dataset.add(obs, np.zeros((n, 1)), obs + steps)
+    model.fit(dataset, 0)  # the input and target statistics only
+    noise_std = model._input_noise_std(model.normalized_data(dataset)[1])
+    expected = 2.0 * np.median(np.abs(steps), axis=0) / obs.std(axis=0)
+    np.testing.assert_allclose(noise_std.numpy(), expected, rtol=1e-4)
 
 
 def test_input_noise_makes_the_members_agree_just_off_a_curve_the_states_lie_on():

@@ -20,6 +20,7 @@ __all__ = [
     "EVIDENCE_MIN_NOISE",
     "EVIDENCE_POINTS",
     "EVIDENCE_STEPS",
+    "INPUT_NOISE_UNITS",
     "MEAN_HEADS",
     "MEAN_HEAD_ROWS",
     "PRIOR_FOURIER_FEATURES",
@@ -29,6 +30,7 @@ __all__ = [
     "EnsembleDynamics",
 ]
 
+INPUT_NOISE_UNITS = ("input_std", "median_step")
 MEAN_HEADS = ("gradient", "least_squares")
 # ``mean_head="least_squares"`` solves on at most MEAN_HEAD_ROWS transitions, drawn afresh at every fit, so that a
 # solve costs the same in long runs (its cost grows with the rows: 0.18 s a fit at 4000 maze transitions).
@@ -205,6 +207,10 @@ class EnsembleDynamics(DynamicsModel):
         ``(theta, sin theta)``), nothing in the data ties a member's prediction across the curve, so the members
         disagree a little way off it and imagined draws that leave the curve earn gain there; with noise each
         member predicts near the curve what it predicts on it. 0: none (the default)
+    :param input_noise_unit: the unit of ``input_noise``, one of ``INPUT_NOISE_UNITS``: ``"input_std"``, the
+        normalised inputs' (each state variable's standard deviation over the data); ``"median_step"``, each state
+        variable's median absolute one-step change over the data, the scale on which the dynamics move, which a few
+        far jumps (a noisy TV's random observations, whose states stretch the data's spread) do not change
     """
 
     def __init__(
@@ -235,6 +241,7 @@ class EnsembleDynamics(DynamicsModel):
         prior_state_lengthscale: float | None = None,
         prior_interaction: float = 1.0,
         input_noise: float = 0.0,
+        input_noise_unit: str = "input_std",
     ) -> None:
         super().__init__(observation_space, action_space, learning_rate=learning_rate)
         if n_members < 1:
@@ -263,6 +270,8 @@ class EnsembleDynamics(DynamicsModel):
             raise ValueError(f"prior_scale must be a finite number >= 0, got {prior_scale!r}")
         if not _is_real(input_noise) or not 0 <= input_noise < math.inf:
             raise ValueError(f"input_noise must be a finite number >= 0, got {input_noise!r}")
+        if input_noise_unit not in INPUT_NOISE_UNITS:
+            raise ValueError(f"input_noise_unit must be one of {INPUT_NOISE_UNITS}, got {input_noise_unit!r}")
         if prior_function not in PRIOR_FUNCTIONS:
             raise ValueError(f"prior_function must be one of {PRIOR_FUNCTIONS}, got {prior_function!r}")
         evidence = prior_lengthscale == "evidence"
@@ -301,6 +310,7 @@ class EnsembleDynamics(DynamicsModel):
         self.mean_head = mean_head
         self.mean_head_penalty = float(mean_head_penalty)
         self.input_noise = float(input_noise)
+        self.input_noise_unit = input_noise_unit
         self.prediction_min_log_var = None if prediction_min_log_var is None else float(prediction_min_log_var)
         self.prior_scale = float(prior_scale)
         self.prior_function = prior_function
@@ -531,6 +541,7 @@ class EnsembleDynamics(DynamicsModel):
             self._fit_prior_kernel(inputs, targets)  # before the members, which learn the data minus the prior
         n = inputs.shape[0]
         batch_size = min(self.batch_size, n)
+        noise_std = self._input_noise_std(targets)
         order = self._member_indices(n)
         position = 0
         total = 0.0
@@ -539,7 +550,7 @@ class EnsembleDynamics(DynamicsModel):
                 order, position = self._member_indices(n), 0
             index = order[:, position : position + batch_size]
             position += batch_size
-            mean, log_var = self(self._jittered(inputs[index]))
+            mean, log_var = self(self._jittered(inputs[index], noise_std))
             target = targets[index]
             # Gaussian NLL (constant dropped), averaged over rows and outputs, summed over members so that each
             # member's gradient does not depend on the ensemble size.
@@ -568,12 +579,25 @@ class EnsembleDynamics(DynamicsModel):
                     self._residual_errors = squared_errors.mean(dim=0)
         return total / max(n_steps, 1)
 
-    def _jittered(self, inputs: th.Tensor) -> th.Tensor:
-        """A training minibatch with ``input_noise`` Gaussian noise on its state inputs (normalised units); as given at 0."""
+    def _input_noise_std(self, targets: th.Tensor) -> th.Tensor | None:
+        """
+        The standard deviation of the noise on each state input (normalised units), ``(obs_dim,)``, for a fit on
+        ``targets`` (normalised state differences); ``None`` without noise.
+        """
         if self.input_noise == 0:
+            return None
+        if self.input_noise_unit == "input_std":
+            return th.full((self.obs_dim,), self.input_noise, dtype=targets.dtype, device=targets.device)
+        # The median transition's change of each state variable (the targets are centred: undone first), in the inputs' units.
+        median_step = self.target_normalizer.inverse(targets).abs().median(dim=0).values
+        return self.input_noise * median_step / self.input_normalizer.std[: self.obs_dim].to(targets)
+
+    def _jittered(self, inputs: th.Tensor, noise_std: th.Tensor | None) -> th.Tensor:
+        """A training minibatch with Gaussian noise of ``noise_std`` on its state inputs; as given for ``None``."""
+        if noise_std is None:
             return inputs
         state, action = inputs.split([self.obs_dim, inputs.shape[-1] - self.obs_dim], dim=-1)
-        return th.cat([state + self.input_noise * th.randn_like(state), action], dim=-1)
+        return th.cat([state + noise_std * th.randn_like(state), action], dim=-1)
 
     @th.no_grad()
     def _solve_mean_head(self, inputs: th.Tensor, targets: th.Tensor) -> None:
