@@ -879,5 +879,7 @@ def test_input_noise_makes_the_members_agree_just_off_a_curve_the_states_lie_on(
         dataset.add(obs, np.zeros((len(t), 1)), next_obs)
         model.fit(dataset, 300)
         means, _ = model.predict_members(off_curve, th.zeros(len(query_t), 1))
+        # The noise is the training's alone: predictions at the same inputs do not change.
+        assert th.equal(means, model.predict_members(off_curve, th.zeros(len(query_t), 1))[0])
         disagreement[noise] = float(means.var(dim=0).sum(dim=-1).mean())
     assert disagreement[0.3] < 0.25 * disagreement[0.0]

@@ -202,15 +202,18 @@ class EnsembleDynamics(DynamicsModel):
         ``prior_function="fourier"`` with a fixed ``prior_lengthscale``, and every term at least one of the
         ``PRIOR_FOURIER_FEATURES`` features
     :param input_noise: standard deviation of the Gaussian noise added to the state inputs of every training
-        minibatch, in the normalised units of the inputs (Bishop, 1995: training with input noise penalises the
-        members' gradients), the targets unchanged. Where the states seen lie on a curve (Unichain's
-        ``(theta, sin theta)``), nothing in the data ties a member's prediction across the curve, so the members
-        disagree a little way off it and imagined draws that leave the curve earn gain there; with noise each
-        member predicts near the curve what it predicts on it. 0: none (the default)
+        minibatch (not to predictions), in the unit set by ``input_noise_unit``, the targets unchanged: for small noise
+        and a squared error, training with input noise penalises the slope of each member's prediction in its state
+        inputs (Bishop, 1995). Where the states seen lie on a curve (Unichain100-v0's noiseless ``(theta, sin
+        theta)``), nothing in the data ties a member's prediction across the curve, so the members disagree a little
+        way off it and imagined draws that leave the curve earn gain there; with noise each member predicts near the
+        curve what it predicts on it. The solve of ``mean_head="least_squares"`` and the variance floors use the clean
+        inputs. 0: none (the default)
     :param input_noise_unit: the unit of ``input_noise``, one of ``INPUT_NOISE_UNITS``: ``"input_std"``, the
         normalised inputs' (each state variable's standard deviation over the data); ``"median_step"``, each state
-        variable's median absolute one-step change over the data, the scale on which the dynamics move, which a few
-        far jumps (a noisy TV's random observations, whose states stretch the data's spread) do not change
+        variable's median absolute one-step change over the data, which a few far jumps (a noisy TV's random
+        observations, whose states stretch the data's spread) do not change. On noisy observations that median is
+        mostly the noise's; a variable that most transitions leave unchanged has a median step of 0 and gets no noise
     """
 
     def __init__(
