@@ -883,3 +883,22 @@ def test_input_noise_makes_the_members_agree_just_off_a_curve_the_states_lie_on(
         assert th.equal(means, model.predict_members(off_curve, th.zeros(len(query_t), 1))[0])
         disagreement[noise] = float(means.var(dim=0).sum(dim=-1).mean())
     assert disagreement[0.3] < 0.25 * disagreement[0.0]
+
+
+def test_unspanned_input_noise_is_the_full_noise_across_a_line_of_states_and_a_fifth_of_it_along():
+    # Dense states on the line y = 0: in units of the noise, a Gaussian window of width h over a uniform density has
+    # variance h^2 along the line, so the noise's variance there is 1 / (1 + h^2) of the full noise's; across it, all.
+    noise_std = th.tensor([0.3, 0.2])
+    states = th.stack([th.linspace(-30.0, 30.0, 501), th.zeros(501)], dim=1) * noise_std  # all of them references
+    factors = EnsembleDynamics._unspanned_noise_factors(states, noise_std)
+    middle = factors[200:301]  # far from the line's ends
+    covariance = middle @ middle.mT
+    bandwidth = ensemble_module.INPUT_NOISE_BANDWIDTH
+    np.testing.assert_allclose(covariance[:, 1, 1], 0.2**2, rtol=1e-5)
+    np.testing.assert_allclose(covariance[:, 0, 0], 0.3**2 / (1 + bandwidth**2), rtol=0.01)
+    np.testing.assert_allclose(covariance[:, 0, 1], 0.0, atol=1e-6)
+    # A variable without noise gets none, and takes no part in the window.
+    factors = EnsembleDynamics._unspanned_noise_factors(states, th.tensor([0.3, 0.0]))
+    assert float(factors[:, 1].abs().max()) == 0.0
+    with pytest.raises(ValueError, match="input_noise_directions"):
+        EnsembleDynamics(OBS_2D, ACT_1D, input_noise=0.1, input_noise_directions="across")

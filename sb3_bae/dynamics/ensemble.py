@@ -20,6 +20,9 @@ __all__ = [
     "EVIDENCE_MIN_NOISE",
     "EVIDENCE_POINTS",
     "EVIDENCE_STEPS",
+    "INPUT_NOISE_BANDWIDTH",
+    "INPUT_NOISE_DIRECTIONS",
+    "INPUT_NOISE_REFERENCES",
     "INPUT_NOISE_UNITS",
     "MEAN_HEADS",
     "MEAN_HEAD_ROWS",
@@ -31,6 +34,12 @@ __all__ = [
 ]
 
 INPUT_NOISE_UNITS = ("input_std", "median_step")
+INPUT_NOISE_DIRECTIONS = ("all", "unspanned")
+# ``input_noise_directions="unspanned"`` reads the data's spread around each transition from at most
+# INPUT_NOISE_REFERENCES transitions (drawn afresh at every fit, so that the cost stays flat in long runs), weighted
+# by a Gaussian window INPUT_NOISE_BANDWIDTH noise standard deviations wide.
+INPUT_NOISE_REFERENCES = 512
+INPUT_NOISE_BANDWIDTH = 2.0
 MEAN_HEADS = ("gradient", "least_squares")
 # ``mean_head="least_squares"`` solves on at most MEAN_HEAD_ROWS transitions, drawn afresh at every fit, so that a
 # solve costs the same in long runs (its cost grows with the rows: 0.18 s a fit at 4000 maze transitions).
@@ -214,6 +223,11 @@ class EnsembleDynamics(DynamicsModel):
         variable's median absolute one-step change over the data, which a few far jumps (a noisy TV's random
         observations, whose states stretch the data's spread) do not change. On noisy observations that median is
         mostly the noise's; a variable that most transitions leave unchanged has a median step of 0 and gets no noise
+    :param input_noise_directions: ``"all"``, the noise in every direction of the state; ``"unspanned"``, mostly
+        across the directions in which the nearby data do not spread (``_unspanned_noise_factors``): where the states
+        seen lie on a curve, across it and hardly along it, so that noise does not carry a transition's target to its
+        neighbours along the curve (on the noisy-TV chain, the TV's random observations), and where the data fill
+        the state space nearby (Mountain Car's), hardly at all
     """
 
     def __init__(
@@ -245,6 +259,7 @@ class EnsembleDynamics(DynamicsModel):
         prior_interaction: float = 1.0,
         input_noise: float = 0.0,
         input_noise_unit: str = "input_std",
+        input_noise_directions: str = "all",
     ) -> None:
         super().__init__(observation_space, action_space, learning_rate=learning_rate)
         if n_members < 1:
@@ -275,6 +290,8 @@ class EnsembleDynamics(DynamicsModel):
             raise ValueError(f"input_noise must be a finite number >= 0, got {input_noise!r}")
         if input_noise_unit not in INPUT_NOISE_UNITS:
             raise ValueError(f"input_noise_unit must be one of {INPUT_NOISE_UNITS}, got {input_noise_unit!r}")
+        if input_noise_directions not in INPUT_NOISE_DIRECTIONS:
+            raise ValueError(f"input_noise_directions must be one of {INPUT_NOISE_DIRECTIONS}, got {input_noise_directions!r}")
         if prior_function not in PRIOR_FUNCTIONS:
             raise ValueError(f"prior_function must be one of {PRIOR_FUNCTIONS}, got {prior_function!r}")
         evidence = prior_lengthscale == "evidence"
@@ -314,6 +331,7 @@ class EnsembleDynamics(DynamicsModel):
         self.mean_head_penalty = float(mean_head_penalty)
         self.input_noise = float(input_noise)
         self.input_noise_unit = input_noise_unit
+        self.input_noise_directions = input_noise_directions
         self.prediction_min_log_var = None if prediction_min_log_var is None else float(prediction_min_log_var)
         self.prior_scale = float(prior_scale)
         self.prior_function = prior_function
@@ -545,6 +563,9 @@ class EnsembleDynamics(DynamicsModel):
         n = inputs.shape[0]
         batch_size = min(self.batch_size, n)
         noise_std = self._input_noise_std(targets)
+        noise_factors = None
+        if noise_std is not None and self.input_noise_directions == "unspanned":
+            noise_factors = self._unspanned_noise_factors(inputs[:, : self.obs_dim], noise_std)
         order = self._member_indices(n)
         position = 0
         total = 0.0
@@ -553,7 +574,8 @@ class EnsembleDynamics(DynamicsModel):
                 order, position = self._member_indices(n), 0
             index = order[:, position : position + batch_size]
             position += batch_size
-            mean, log_var = self(self._jittered(inputs[index], noise_std))
+            factors = None if noise_factors is None else noise_factors[index]
+            mean, log_var = self(self._jittered(inputs[index], noise_std, factors))
             target = targets[index]
             # Gaussian NLL (constant dropped), averaged over rows and outputs, summed over members so that each
             # member's gradient does not depend on the ensemble size.
@@ -595,12 +617,43 @@ class EnsembleDynamics(DynamicsModel):
         median_step = self.target_normalizer.inverse(targets).abs().median(dim=0).values
         return self.input_noise * median_step / self.input_normalizer.std[: self.obs_dim].to(targets)
 
-    def _jittered(self, inputs: th.Tensor, noise_std: th.Tensor | None) -> th.Tensor:
-        """A training minibatch with Gaussian noise of ``noise_std`` on its state inputs; as given for ``None``."""
+    @staticmethod
+    def _unspanned_noise_factors(states: th.Tensor, noise_std: th.Tensor) -> th.Tensor:
+        """
+        A factor ``F`` per transition, ``(n, obs_dim, obs_dim)``, of the noise covariance ``F F^T = S (I + C)^-1 S``
+        (``input_noise_directions="unspanned"``), with ``S = diag(noise_std)`` and ``C`` the covariance of the
+        states near the transition's, in units of ``noise_std``, weighted by a Gaussian window
+        ``INPUT_NOISE_BANDWIDTH`` wide: along a direction in which the nearby data spread by ``lambda`` the noise's
+        variance is ``1 / (1 + lambda)`` of the full noise's, and the full noise where they do not spread at all.
+        """
+        # A variable without noise (a median step of 0) takes no part in the window and gets none.
+        noisy = noise_std > 0
+        scaled = th.where(noisy, states / th.where(noisy, noise_std, th.ones_like(noise_std)), th.zeros_like(states))
+        n = scaled.shape[0]
+        references = scaled
+        if n > INPUT_NOISE_REFERENCES:
+            references = scaled[th.randperm(n, device=scaled.device)[:INPUT_NOISE_REFERENCES]]
+        weights = th.softmax(-th.cdist(scaled, references).pow(2) / (2 * INPUT_NOISE_BANDWIDTH**2), dim=1)
+        local_mean = weights @ references
+        second_moment = th.einsum("nm,md,me->nde", weights, references, references)
+        local_cov = second_moment - local_mean.unsqueeze(-1) * local_mean.unsqueeze(-2)
+        spread, directions = th.linalg.eigh(local_cov.double())
+        factors = directions * (1.0 + spread.clamp_min(0.0)).rsqrt().unsqueeze(-2)
+        return noise_std.unsqueeze(-1) * factors.to(states.dtype)
+
+    def _jittered(self, inputs: th.Tensor, noise_std: th.Tensor | None, factors: th.Tensor | None = None) -> th.Tensor:
+        """
+        A training minibatch with Gaussian noise on its state inputs: of ``noise_std`` on each, or with ``factors``
+        (one per row, ``_unspanned_noise_factors``) the correlated noise they define; as given for ``None``.
+        """
         if noise_std is None:
             return inputs
         state, action = inputs.split([self.obs_dim, inputs.shape[-1] - self.obs_dim], dim=-1)
-        return th.cat([state + noise_std * th.randn_like(state), action], dim=-1)
+        if factors is None:
+            noise = noise_std * th.randn_like(state)
+        else:
+            noise = (factors @ th.randn_like(state).unsqueeze(-1)).squeeze(-1)
+        return th.cat([state + noise, action], dim=-1)
 
     @th.no_grad()
     def _solve_mean_head(self, inputs: th.Tensor, targets: th.Tensor) -> None:
