@@ -861,7 +861,8 @@ def test_input_noise_in_median_steps_is_the_median_change_of_each_state_variable
     np.testing.assert_allclose(noise_std.numpy(), expected, rtol=1e-4)
 
 
-def test_input_noise_makes_the_members_agree_just_off_a_curve_the_states_lie_on():
+@pytest.mark.parametrize("directions", ["all", "unspanned"])
+def test_input_noise_makes_the_members_agree_just_off_a_curve_the_states_lie_on(directions):
     # States on the curve (t, sin t), as Unichain's observations: without noise nothing ties a member's prediction
     # across the curve, and its GP-draw prior varies there, so the members disagree a little way off it.
     t = np.linspace(0.0, 3.0, 60)
@@ -873,7 +874,14 @@ def test_input_noise_makes_the_members_agree_just_off_a_curve_the_states_lie_on(
     for noise in (0.0, 0.3):
         th.manual_seed(0)
         model = EnsembleDynamics(
-            OBS_2D, ACT_1D, n_members=5, learning_rate=1e-2, prior_scale=1.0, prior_function="fourier", input_noise=noise
+            OBS_2D,
+            ACT_1D,
+            n_members=5,
+            learning_rate=1e-2,
+            prior_scale=1.0,
+            prior_function="fourier",
+            input_noise=noise,
+            input_noise_directions=directions,
         )
         dataset = model.make_dataset()
         dataset.add(obs, np.zeros((len(t), 1)), next_obs)
