@@ -910,3 +910,18 @@ def test_unspanned_input_noise_is_the_full_noise_across_a_line_of_states_and_a_f
     assert float(factors[:, 1].abs().max()) == 0.0
     with pytest.raises(ValueError, match="input_noise_directions"):
         EnsembleDynamics(OBS_2D, ACT_1D, input_noise=0.1, input_noise_directions="across")
+
+
+def test_unspanned_input_noise_keeps_the_full_noise_far_from_the_drawn_references():
+    # Over INPUT_NOISE_REFERENCES transitions the references are drawn; a transition far from all of them must not
+    # take their spread as its own (each transition is among its own references).
+    th.manual_seed(0)
+    offsets = th.linspace(-5.0, 5.0, 2000)
+    clusters = [th.stack([centre + offsets, th.zeros(2000)], dim=1) for centre in (-30.0, 30.0)]
+    states = th.cat([th.zeros(1, 2), *clusters])
+    factors = EnsembleDynamics._unspanned_noise_factors(states, th.tensor([0.5, 0.5]))
+    np.testing.assert_allclose((factors[0] @ factors[0].T).numpy(), 0.25 * np.eye(2), atol=1e-6)
+    # In the clusters the noise along them is cut, across them kept.
+    covariance = factors[1:] @ factors[1:].mT
+    assert float(covariance[:, 0, 0].max()) < 0.5 * 0.25
+    np.testing.assert_allclose(covariance[:, 1, 1].numpy(), 0.25, rtol=1e-4)

@@ -36,8 +36,8 @@ __all__ = [
 INPUT_NOISE_UNITS = ("input_std", "median_step")
 INPUT_NOISE_DIRECTIONS = ("all", "unspanned")
 # ``input_noise_directions="unspanned"`` reads the data's spread around each transition from at most
-# INPUT_NOISE_REFERENCES transitions (drawn afresh at every fit, so that the cost stays flat in long runs), weighted
-# by a Gaussian window INPUT_NOISE_BANDWIDTH noise standard deviations wide.
+# INPUT_NOISE_REFERENCES transitions (drawn afresh at every fit, so that the cost grows only linearly with the data),
+# weighted by a Gaussian window INPUT_NOISE_BANDWIDTH noise standard deviations wide.
 INPUT_NOISE_REFERENCES = 512
 INPUT_NOISE_BANDWIDTH = 2.0
 MEAN_HEADS = ("gradient", "least_squares")
@@ -223,11 +223,11 @@ class EnsembleDynamics(DynamicsModel):
         variable's median absolute one-step change over the data, which a few far jumps (a noisy TV's random
         observations, whose states stretch the data's spread) do not change. On noisy observations that median is
         mostly the noise's; a variable that most transitions leave unchanged has a median step of 0 and gets no noise
-    :param input_noise_directions: ``"all"``, the noise in every direction of the state; ``"unspanned"``, mostly
-        across the directions in which the nearby data do not spread (``_unspanned_noise_factors``): where the states
-        seen lie on a curve, across it and hardly along it, so that noise does not carry a transition's target to its
-        neighbours along the curve (on the noisy-TV chain, the TV's random observations), and where the data fill
-        the state space nearby (Mountain Car's), hardly at all
+    :param input_noise_directions: ``"all"``, the noise in every direction of the state; ``"unspanned"``, less of
+        it along the directions in which the nearby data spread (``_unspanned_noise_factors``): where the states seen
+        lie on a curve, all of it across the curve and about a fifth of its variance along it, so that the noise
+        carries a transition's target less far to its neighbours along the curve; where the data fill the state
+        space nearby, about a fifth in every direction
     """
 
     def __init__(
@@ -623,19 +623,32 @@ class EnsembleDynamics(DynamicsModel):
         A factor ``F`` per transition, ``(n, obs_dim, obs_dim)``, of the noise covariance ``F F^T = S (I + C)^-1 S``
         (``input_noise_directions="unspanned"``), with ``S = diag(noise_std)`` and ``C`` the covariance of the
         states near the transition's, in units of ``noise_std``, weighted by a Gaussian window
-        ``INPUT_NOISE_BANDWIDTH`` wide: along a direction in which the nearby data spread by ``lambda`` the noise's
-        variance is ``1 / (1 + lambda)`` of the full noise's, and the full noise where they do not spread at all.
+        ``INPUT_NOISE_BANDWIDTH`` wide: along an eigenvector of ``C`` whose eigenvalue (a variance in units of
+        ``S^2``) is ``lambda`` the noise keeps ``1 / (1 + lambda)`` of its variance, all of it where the data do not
+        spread. Dense data give ``lambda`` about ``INPUT_NOISE_BANDWIDTH^2``. Over ``INPUT_NOISE_REFERENCES``
+        transitions the window reads a random subset of them and the transition itself, which makes ``C`` noisier
+        from fit to fit (on a dense line of 4000, about 0.24 +- 0.05 of the variance kept along it, against 0.20).
         """
         # A variable without noise (a median step of 0) takes no part in the window and gets none.
         noisy = noise_std > 0
         scaled = th.where(noisy, states / th.where(noisy, noise_std, th.ones_like(noise_std)), th.zeros_like(states))
         n = scaled.shape[0]
-        references = scaled
-        if n > INPUT_NOISE_REFERENCES:
+        if n <= INPUT_NOISE_REFERENCES:
+            # Every transition is a reference, each its own among them.
+            weights = th.softmax(-th.cdist(scaled, scaled).pow(2) / (2 * INPUT_NOISE_BANDWIDTH**2), dim=1)
+            local_mean = weights @ scaled
+            second_moment = th.einsum("nm,md,me->nde", weights, scaled, scaled)
+        else:
+            # A drawn subset, and each transition itself among its references: one far from every drawn transition
+            # keeps the full noise instead of the spread of whichever drawn ones are nearest.
             references = scaled[th.randperm(n, device=scaled.device)[:INPUT_NOISE_REFERENCES]]
-        weights = th.softmax(-th.cdist(scaled, references).pow(2) / (2 * INPUT_NOISE_BANDWIDTH**2), dim=1)
-        local_mean = weights @ references
-        second_moment = th.einsum("nm,md,me->nde", weights, references, references)
+            logits = -th.cdist(scaled, references).pow(2) / (2 * INPUT_NOISE_BANDWIDTH**2)
+            weights = th.softmax(th.cat([logits, th.zeros_like(logits[:, :1])], dim=1), dim=1)
+            to_references, to_itself = weights[:, :-1], weights[:, -1:]
+            local_mean = to_references @ references + to_itself * scaled
+            outer = (references.unsqueeze(-1) * references.unsqueeze(-2)).reshape(len(references), -1)
+            second_moment = (to_references @ outer).reshape(n, scaled.shape[1], scaled.shape[1])
+            second_moment = second_moment + to_itself.unsqueeze(-1) * scaled.unsqueeze(-1) * scaled.unsqueeze(-2)
         local_cov = second_moment - local_mean.unsqueeze(-1) * local_mean.unsqueeze(-2)
         spread, directions = th.linalg.eigh(local_cov.double())
         factors = directions * (1.0 + spread.clamp_min(0.0)).rsqrt().unsqueeze(-2)
