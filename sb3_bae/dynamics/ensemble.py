@@ -626,8 +626,8 @@ class EnsembleDynamics(DynamicsModel):
         ``INPUT_NOISE_BANDWIDTH`` wide: along an eigenvector of ``C`` whose eigenvalue (a variance in units of
         ``S^2``) is ``lambda`` the noise keeps ``1 / (1 + lambda)`` of its variance, all of it where the data do not
         spread. Dense data give ``lambda`` about ``INPUT_NOISE_BANDWIDTH^2``. Over ``INPUT_NOISE_REFERENCES``
-        transitions the window reads a random subset of them and the transition itself, which makes ``C`` noisier
-        from fit to fit (on a dense line of 4000, about 0.24 +- 0.05 of the variance kept along it, against 0.20).
+        transitions the window reads a random subset of them and the transition itself, which makes ``C`` vary from
+        fit to fit and, with fewer references in each window, keeps somewhat more of the noise along dense data.
         """
         # A variable without noise (a median step of 0) takes no part in the window and gets none.
         noisy = noise_std > 0
